@@ -17,6 +17,7 @@ from empose_core.errors import EmposeError
 SUBCOMMAND_MODULES = [
     "empose_core.cli.body_model",
     "empose_core.cli.bench",
+    "empose_core.cli.simulate",
 ]
 
 

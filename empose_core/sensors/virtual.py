@@ -116,12 +116,18 @@ class VirtualSensors(nn.Module):
         Returns:
             :class:`SensorPoses` with positions ``(B, S, 3)`` and rotations ``(B, S, 3, 3)``.
         """
+        return self.forward_with_body(pose, betas, trans, offsets)[0]
+
+    def forward_with_body(self, pose: torch.Tensor, betas: torch.Tensor | None = None,
+                          trans: torch.Tensor | None = None, offsets=None):
+        """As :meth:`forward`, also returning the subset's ``BodyOutput`` (joints ``(B, J, 3)``,
+        joint rotations) from the same skinning pass, so callers need no second FK."""
         out = self._subset(pose, betas, trans)
         p, r = self.frames_from_subset(out.vertices)
         off = _offset_tensors(offsets, self.names, p.dtype, p.device)
         if off is not None:
             p, r = apply_offsets(p, r, *off)
-        return SensorPoses(p, r)
+        return SensorPoses(p, r), out
 
     def measurements(self, pose: torch.Tensor, betas: torch.Tensor | None = None,
                      trans: torch.Tensor | None = None, offsets=None) -> SensorMeasurements:

@@ -1,0 +1,83 @@
+"""``empose bench [SUITE]``: timing suites (median ms after warm-up), as a table or JSON.
+
+``SUITES`` maps a suite name to a :class:`Suite`; a new suite adds one entry (its ``run`` gets
+the parsed arguments and returns a JSON-ready dict, ``format`` turns that dict into text).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from typing import Any, Callable
+
+
+@dataclass(frozen=True)
+class Suite:
+    help: str
+    run: Callable[[argparse.Namespace], dict[str, Any]]
+    format: Callable[[dict[str, Any]], str]
+
+
+def _run_lbs(args: argparse.Namespace) -> dict[str, Any]:
+    from empose_core.bench.lbs import run_lbs_bench
+    from empose_core.bodymodel import load_body_model_data
+
+    return run_lbs_bench(load_body_model_data(args.model), repeat=args.repeat)
+
+
+def _format_lbs(result: dict[str, Any]) -> str:
+    from empose_core.bench.lbs import format_table
+
+    return format_table(result)
+
+
+SUITES: dict[str, Suite] = {
+    "lbs": Suite("body-model skinning: full mesh, joints only, 12-vertex subset; B=1/256; 1/2 threads",
+                 _run_lbs, _format_lbs),
+}
+
+EPILOG = """\
+suites:
+{suites}
+
+examples:
+  empose bench                          # the lbs suite on the embedded default body model
+  empose bench lbs --model ~/smplh/neutral/model.npz --repeat 10
+  empose bench lbs --json > lbs.json    # machine-readable rows (case, mode, batch, threads, median_ms)
+
+Timings depend on the machine and its load: run on an idle machine and compare medians.
+"""
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    suites = "\n".join(f"  {name:<8} {s.help}" for name, s in SUITES.items())
+    p = subparsers.add_parser(
+        "bench", help="time the hot paths (median ms over repeats, after warm-up)",
+        description="Run a timing suite and print a table (or JSON). Nothing is asserted; numbers are "
+                    "medians over --repeat calls after a warm-up call.",
+        epilog=EPILOG.format(suites=suites), formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("suite", nargs="?", default="lbs", choices=sorted(SUITES), metavar="SUITE",
+                   help=f"which suite to run: {', '.join(sorted(SUITES))} (default: lbs)")
+    p.add_argument("--model", default="default", metavar="PATH|default",
+                   help="body-model file (.npz or .pkl) or 'default' for the embedded model (default: default)")
+    p.add_argument("--repeat", type=_positive_int, default=5, metavar="N",
+                   help="timed calls per number; the median is reported (default: 5)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    suite = SUITES[args.suite]
+    result = suite.run(args)
+    print(json.dumps(result, indent=2) if args.json else suite.format(result))
+    return 0

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from synthetic_models import make_model_arrays, write_smplh_npz, write_smplh_pkl
 
-from empose_core.bench.lbs import SITE_JOINTS, format_table, run_lbs_bench, spread_vertex_ids
+from empose_core.bench.lbs import format_table, run_lbs_bench, site_vertex_ids
+from empose_core.sensors import SENSOR_NAMES, SENSOR_SEGMENT_JOINT
 from empose_core.bodymodel import load_body_model_file
 from empose_core.cli.bench import SUITES
 from empose_core.cli.main import main
@@ -66,12 +67,12 @@ def test_help_teaches(capsys):
     assert "lbs" in SUITES
 
 
-def test_spread_vertex_ids_land_on_their_segments(tiny_npz):
+def test_bench_sites_land_on_their_segments(tiny_npz):
     data = load_body_model_file(tiny_npz)
-    ids = spread_vertex_ids(data)
+    ids = site_vertex_ids(data)
     assert len(set(ids)) == 12
-    for name, vid in zip(SITE_JOINTS, ids):
-        assert data.joint_names[int(np.argmax(data.weights[vid]))] == name
+    for sensor, vid in zip(SENSOR_NAMES, ids):
+        assert data.joint_names[int(np.argmax(data.weights[vid]))] == SENSOR_SEGMENT_JOINT[sensor]
 
 
 def test_bench_lbs_json_structure(tiny_npz, capsys):

@@ -6,7 +6,7 @@ on the CPU, for
 * ``full``: the whole mesh (``bm(pose, betas, trans)``, vertices + joints),
 * ``joints``: joints only (``bm.forward_joints``),
 * ``subset12``: 12 vertices spread over the body (``bm.vertex_subset(ids)``; one vertex per
-  EM-POSE tracker segment, see :func:`spread_vertex_ids`),
+  EM-POSE tracker site, see :func:`site_vertex_ids`),
 
 each as ``forward`` (under ``torch.no_grad``) and ``forward+backward`` (gradients of the sum of
 the outputs with respect to pose and betas), at batch sizes 1 and 256, on 1 and 2 threads
@@ -31,28 +31,15 @@ import torch
 from empose_core.bodymodel import BodyModel, BodyModelData
 from empose_core.errors import InputError
 
-#: One site joint per EM-POSE tracker: back, head, then right lower arm, upper arm, shoulder,
-#: upper leg, lower leg, and the same on the left.
-SITE_JOINTS: tuple[str, ...] = (
-    "spine3", "head", "right_elbow", "right_shoulder", "right_collar", "right_hip", "right_knee",
-    "left_elbow", "left_shoulder", "left_collar", "left_hip", "left_knee",
-)
 CASES: tuple[str, ...] = ("full", "joints", "subset12")
 MODES: tuple[str, ...] = ("forward", "forward+backward")
 
 
-def spread_vertex_ids(data: BodyModelData, joints: Sequence[str] = SITE_JOINTS) -> list[int]:
-    """One vertex per joint segment: among the vertices skinned most to the joint (weight within 1 %
-    of the joint's largest weight), the one nearest to their centroid. Works on any topology."""
-    ids = []
-    for name in joints:
-        if name not in data.joint_names:
-            raise InputError(f"joints: {name!r} is not a joint of the body model '{data.name}'")
-        w = data.weights[:, data.joint_names.index(name)]
-        cand = np.flatnonzero(w >= 0.99 * w.max())
-        pts = data.v_template[cand]
-        ids.append(int(cand[np.argmin(np.linalg.norm(pts - pts.mean(0), axis=1))]))
-    return ids
+def site_vertex_ids(data: BodyModelData) -> list[int]:
+    """The 12 EM tracker site vertices of this model (``empose_core.sensors.site_table``)."""
+    from empose_core.sensors.sites import site_table
+
+    return [int(v) for v in site_table(data, "12").vertex_ids]
 
 
 def _median_ms(fn: Callable[[], Any], repeat: int, warmup: int) -> float:
@@ -82,7 +69,7 @@ def run_lbs_bench(data: BodyModelData, repeat: int = 5, warmup: int = 1, batch_s
     if repeat < 1 or warmup < 0:
         raise InputError(f"repeat: must be >= 1 (got {repeat}); warmup >= 0 (got {warmup})")
     bm = BodyModel(data, num_betas=num_betas, dtype=torch.float32)
-    ids = spread_vertex_ids(data)
+    ids = site_vertex_ids(data)
     sub = bm.vertex_subset(ids)
     gen = torch.Generator().manual_seed(seed)
     evaluators: dict[str, Callable[..., Any]] = {"full": bm, "joints": bm.forward_joints, "subset12": sub}

@@ -43,9 +43,9 @@ setup(
         'matplotlib>=3.5',
     ],
     extras_require={
-        'ros': ['rosbags>=0.10', 'mcap>=1.1', 'mcap-ros2-support>=0.5', 'cyclonedds>=0.10'],
+        'ros': ['rosbags>=0.11', 'mcap>=1.1', 'mcap-ros2-support>=0.5', 'cyclonedds>=0.10'],
         'test': ['pytest>=7', 'hypothesis>=6', 'scipy>=1.9',
-                 'rosbags>=0.10', 'mcap>=1.1', 'mcap-ros2-support>=0.5', 'cyclonedds>=0.10'],
+                 'rosbags>=0.11', 'mcap>=1.1', 'mcap-ros2-support>=0.5', 'cyclonedds>=0.10'],
     },
     zip_safe=False,
     maintainer='empose developers',

@@ -31,9 +31,23 @@ def _format_lbs(result: dict[str, Any]) -> str:
     return format_table(result)
 
 
+def _run_data(args: argparse.Namespace) -> dict[str, Any]:
+    from empose_core.bench.data import run_data_bench
+
+    return run_data_bench(batches=max(5, 4 * args.repeat))
+
+
+def _format_data(result: dict[str, Any]) -> str:
+    from empose_core.bench.data import format_table
+
+    return format_table(result)
+
+
 SUITES: dict[str, Suite] = {
     "lbs": Suite("body-model skinning: full mesh, joints only, 12-vertex subset; B=1/256; 1/2 threads",
                  _run_lbs, _format_lbs),
+    "data": Suite("training windows per second (virtual sensors + noise), in-process and 1/2 loader workers",
+                  _run_data, _format_data),
 }
 
 EPILOG = """\
@@ -44,6 +58,7 @@ examples:
   empose bench                          # the lbs suite on the embedded default body model
   empose bench lbs --model ~/smplh/neutral/model.npz --repeat 10
   empose bench lbs --json > lbs.json    # machine-readable rows (case, mode, batch, threads, median_ms)
+  empose bench data                     # training-window throughput of the data pipeline
 
 Timings depend on the machine and its load: run on an idle machine and compare medians.
 """

@@ -182,6 +182,7 @@ def estimate_subject_offsets(p_meas: torch.Tensor, r_meas: torch.Tensor, p_site:
         p_meas, r_meas: ``(T, S, 3)``, ``(T, S, 3, 3)`` measured sensor poses.
         p_site, r_site: ``(T, S, 3)``, ``(T, S, 3, 3)`` virtual site frames of the GT-fitted mesh.
         mask: ``(T, S)`` bool, frames used per sensor (default all); each sensor needs >= 2 frames.
+            Values under a False mask are ignored (they may be NaN).
         names: sensor names of the S axis; vertex_ids: ``(S,)`` sites (default the SMPL-H reference).
     Returns:
         :class:`SubjectOffsets` with ``means`` = mean t(t), ``covs`` = covariance of t(t) (divided by
@@ -190,6 +191,10 @@ def estimate_subject_offsets(p_meas: torch.Tensor, r_meas: torch.Tensor, p_site:
     t_all, r_all = remove_offsets(p_meas, r_meas, p_site, r_site)
     if mask is None:
         mask = torch.ones(t_all.shape[:-1], dtype=torch.bool, device=t_all.device)
+    mask = mask.to(torch.bool)
+    # 0 * NaN = NaN: readings under a False mask must not reach the sums
+    t_all = torch.where(mask[..., None], t_all, torch.zeros_like(t_all))
+    r_all = torch.where(mask[..., None, None], r_all, torch.zeros_like(r_all))
     w = mask.to(t_all.dtype)  # (T, S)
     n = w.sum(0)
     if bool((n < 2).any()):

@@ -43,11 +43,26 @@ def _format_data(result: dict[str, Any]) -> str:
     return format_table(result)
 
 
+def _run_train(args: argparse.Namespace) -> dict[str, Any]:
+    from empose_core.bench.train import run_train_bench
+
+    return run_train_bench(config=getattr(args, "config", None) or "lgd_rnn_12", steps=max(3, args.repeat),
+                           device=getattr(args, "device", "auto"))
+
+
+def _format_train(result: dict[str, Any]) -> str:
+    from empose_core.bench.train import format_table
+
+    return format_table(result)
+
+
 SUITES: dict[str, Suite] = {
     "lbs": Suite("body-model skinning: full mesh, joints only, 12-vertex subset; B=1/256; 1/2 threads",
                  _run_lbs, _format_lbs),
     "data": Suite("training windows per second (virtual sensors + noise), in-process and 1/2 loader workers",
                   _run_data, _format_data),
+    "train": Suite("training steps/s and frames/s with the data loader, loader alone, compute alone (--config)",
+                   _run_train, _format_train),
 }
 
 EPILOG = """\
@@ -59,6 +74,7 @@ examples:
   empose bench lbs --model ~/smplh/neutral/model.npz --repeat 10
   empose bench lbs --json > lbs.json    # machine-readable rows (case, mode, batch, threads, median_ms)
   empose bench data                     # training-window throughput of the data pipeline
+  empose bench train --config lgd_rnn_12 --json   # training throughput (steps/s, frames/s)
 
 Timings depend on the machine and its load: run on an idle machine and compare medians.
 """
@@ -87,6 +103,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="body-model file (.npz or .pkl) or 'default' for the embedded model (default: default)")
     p.add_argument("--repeat", type=_positive_int, default=5, metavar="N",
                    help="timed calls per number; the median is reported (default: 5)")
+    p.add_argument("--config", default=None, metavar="NAME|FILE",
+                   help="experiment config for the train suite (default: lgd_rnn_12)")
+    p.add_argument("--device", default="auto", metavar="DEVICE",
+                   help="device for the train suite: auto, cpu, cuda (default: auto)")
     p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
     p.set_defaults(func=run)
 

@@ -18,6 +18,10 @@ SUBCOMMAND_MODULES = [
     "empose_core.cli.body_model",
     "empose_core.cli.bench",
     "empose_core.cli.simulate",
+    "empose_core.cli.calibrate",
+    "empose_core.cli.em_accuracy",
+    "empose_core.cli.train",
+    "empose_core.cli.model",
 ]
 
 

@@ -1,0 +1,148 @@
+"""Model configuration (one source of defaults) and the network factory.
+
+:class:`ModelConfig` describes every estimator kind with one flat dataclass (YAML section ``model:``):
+
+============  ================================================================================
+kind          network
+============  ================================================================================
+``lgd_rnn``   LGD RNN: LSTM initial estimate + N learned-gradient-descent steps (the paper's best)
+``lgd``       LGD without RNN ("Ours no RNN"): per-frame MLP initial estimate + N LGD steps
+``birnn``     bidirectional LSTM baseline (``causal: true`` makes it unidirectional for live use)
+``resnet``    frame-wise residual MLP baseline
+============  ================================================================================
+
+Fields whose meaning depends on the kind:
+
+* ``hidden``: width of the LGD MLPs (and of the no-RNN init MLPs); for ``resnet`` the residual
+  width (1024 in the supplement); for ``birnn`` the LSTM size per direction (256).
+* ``num_layers``: ``resnet`` residual blocks (5) or ``birnn`` LSTM layers (2); unused by LGD
+  (its LSTM depth is ``rnn_layers``, its MLP depth ``num_blocks``).
+* ``input_dropout``: dropout on the inputs of an LSTM (``lgd_rnn``, ``birnn``).
+* ``mlp_dropout``: dropout inside the LGD MLPs; ``shape_dropout`` inside the baselines' shape head.
+
+The defaults are the LGD RNN 6 settings of the supplement (Tab. 5) with this project's deploy
+choices (``normalisation='deploy'``, ``use_mask=True``). ``paper_*`` configs in
+``empose_core/configs`` switch to the reference's choices (``normalisation='paper'``,
+``use_mask=False``, ``faithful_leaked_recon=True``).
+
+``output``: only ``'axis_angle'`` (66 numbers, the reference) is implemented; ``'6d'`` is
+reserved and rejected with an InputError.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from torch import nn
+
+from empose_core.errors import InputError
+
+KINDS: tuple[str, ...] = ("lgd_rnn", "lgd", "birnn", "resnet")
+NORMALISATIONS: tuple[str, ...] = ("deploy", "paper")
+OUTPUTS: tuple[str, ...] = ("axis_angle",)
+SENSOR_SETS: tuple[str, ...] = ("6", "12")
+
+
+@dataclass
+class ModelConfig:
+    """Everything needed to build an estimator (and nothing about training)."""
+
+    kind: str = "lgd_rnn"
+    sensors: str = "6"                 # '6' (S_CONFIG_6) or '12'
+    normalisation: str = "deploy"      # 'deploy' (live: back-sensor frame) or 'paper' (reference: GT root)
+    use_positions: bool = True
+    use_orientations: bool = True
+    use_mask: bool = True              # append the 0/1 sensor-validity mask to the input (reference: False)
+    output: str = "axis_angle"
+    body_model: str = "default"        # 'default' (embedded) or a model file used for rendering/FK
+    # LGD (lgd_rnn, lgd)
+    rnn_hidden: int = 512
+    rnn_layers: int = 2
+    hidden: int = 512
+    num_blocks: int = 2
+    num_iterations: int = 2            # N: 2 for 6 sensors, 4 for 12
+    step_size: float = 0.1             # alpha
+    input_dropout: float = 0.0
+    mlp_dropout: float = 0.0
+    batch_norm: bool = True
+    average_shape: bool = True
+    use_gradient: bool = True
+    faithful_leaked_recon: bool = False  # add the reference's hidden weight-1 sum_i L_r(Omega^i) to the loss
+    # baselines (birnn, resnet)
+    num_layers: int = 2
+    bidirectional: bool = True
+    causal: bool = False
+    shape_hidden: int = 256
+    shape_dropout: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.sensors = str(self.sensors)
+        checks = (("kind", self.kind, KINDS), ("sensors", self.sensors, SENSOR_SETS),
+                  ("normalisation", self.normalisation, NORMALISATIONS))
+        for key, value, valid in checks:
+            if value not in valid:
+                raise InputError(f"model.{key} must be one of {list(valid)}, got {value!r}")
+        if self.output not in OUTPUTS:
+            raise InputError(f"model.output {self.output!r} is not implemented; valid: {list(OUTPUTS)}")
+        if not (self.use_positions or self.use_orientations):
+            raise InputError("model.use_positions and model.use_orientations are both false: no input left")
+        for key in ("rnn_hidden", "rnn_layers", "hidden", "num_layers", "shape_hidden"):
+            if getattr(self, key) < 1:
+                raise InputError(f"model.{key} must be positive, got {getattr(self, key)}")
+        for key in ("num_blocks", "num_iterations"):
+            if getattr(self, key) < 0:
+                raise InputError(f"model.{key} must be >= 0, got {getattr(self, key)}")
+        for key in ("input_dropout", "mlp_dropout", "shape_dropout"):
+            if not 0.0 <= getattr(self, key) < 1.0:
+                raise InputError(f"model.{key} must be in [0, 1), got {getattr(self, key)}")
+
+    @property
+    def num_sensors(self) -> int:
+        return int(self.sensors)
+
+    @property
+    def is_lgd(self) -> bool:
+        return self.kind in ("lgd_rnn", "lgd")
+
+
+def lgd_config(cfg: ModelConfig):
+    """The :class:`~empose_core.models.lgd.LGDConfig` of an ``lgd_rnn``/``lgd`` model config."""
+    from empose_core.models.lgd import LGDConfig
+
+    return LGDConfig(num_sensors=cfg.num_sensors, use_positions=cfg.use_positions,
+                     use_orientations=cfg.use_orientations, use_mask=cfg.use_mask,
+                     use_rnn=cfg.kind == "lgd_rnn", rnn_hidden=cfg.rnn_hidden, rnn_layers=cfg.rnn_layers,
+                     hidden=cfg.hidden, num_blocks=cfg.num_blocks, num_iterations=cfg.num_iterations,
+                     step_size=cfg.step_size, input_dropout=cfg.input_dropout, mlp_dropout=cfg.mlp_dropout,
+                     batch_norm=cfg.batch_norm, average_shape=cfg.average_shape, use_gradient=cfg.use_gradient,
+                     faithful_leaked_recon=cfg.faithful_leaked_recon)
+
+
+def baseline_config(cfg: ModelConfig):
+    """The :class:`~empose_core.models.baselines.BaselineConfig` of a ``birnn``/``resnet`` model config."""
+    from empose_core.models.baselines import BaselineConfig
+
+    return BaselineConfig(kind=cfg.kind, num_sensors=cfg.num_sensors, use_positions=cfg.use_positions,
+                          use_orientations=cfg.use_orientations, use_mask=cfg.use_mask, hidden=cfg.hidden,
+                          num_layers=cfg.num_layers, bidirectional=cfg.bidirectional, causal=cfg.causal,
+                          input_dropout=cfg.input_dropout, shape_hidden=cfg.shape_hidden,
+                          shape_dropout=cfg.shape_dropout, average_shape=cfg.average_shape)
+
+
+def build_model(cfg: ModelConfig) -> nn.Module:
+    """The bare network of ``cfg`` (LGDModel, BiRNNBaseline or ResNetBaseline), float32, CPU.
+
+    The body model is not part of it; :class:`~empose_core.models.estimator.Estimator` adds the
+    renderer and the feature building around it.
+    """
+    if cfg.is_lgd:
+        from empose_core.models.lgd import LGDModel
+
+        return LGDModel(lgd_config(cfg))
+    from empose_core.models.baselines import BiRNNBaseline, ResNetBaseline
+
+    return (ResNetBaseline if cfg.kind == "resnet" else BiRNNBaseline)(baseline_config(cfg))
+
+
+def count_parameters(module: nn.Module, trainable_only: bool = True) -> int:
+    """Number of (trainable) parameters; the body model holds none (buffers only)."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad or not trainable_only)

@@ -9,6 +9,16 @@ T-pose. Joint angles are composed from anatomical channels inside joint limits (
 :mod:`.channels`), keyframes are joined by minimum-jerk / Catmull-Rom curves plus smooth noise
 (:mod:`.interpolation`), planted feet are placed exactly by an analytic leg IK (:mod:`.skeleton`)
 and the ground contact uses the body model's sole vertices (:mod:`.ground`).
+
+Pipeline: an action planner (:mod:`.actions_upper`, :mod:`.actions_lower`, :mod:`.walking`) strings
+segments into a dense :class:`~.plan.MotionPlan` (channels, shoulder elevation/plane, root
+orientation, pelvis position, foot targets, contacts); :func:`.realise.add_noise` adds 1-3 deg
+smooth noise; the plan is mirrored and turned to the heading; :func:`.realise.realise` solves the
+legs, clamps to the limits, composes the rotations and puts the feet on the ground.
+
+Default clip lengths (:data:`DEFAULT_DURATIONS_S`) are the per-participant means of the EM-POSE test
+set (supplement Tab. 9): arms 94 s, arms_fast 48, calibration 25, head_and_shoulders 63,
+jumping_jacks 13, lower_body 49, lunges 31, sitting 62, walking 56 (441 s in all).
 """
 from empose_core.data.motion.channels import (channels_to_pose, clamp_channels, compose_channels,
                                               decompose_channels, joint_angles_within_limits, matrix_to_euler,

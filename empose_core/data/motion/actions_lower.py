@@ -15,7 +15,7 @@ import numpy as np
 
 from empose_core.data.motion.actions_upper import _arms_like, fill, go, pause, try_add
 from empose_core.data.motion.plan import MotionPlan, State, Track
-from empose_core.data.motion.skeleton import ANKLE, HIP, BodyGeometry, foot_rotation_np
+from empose_core.data.motion.skeleton import ANKLE, HIP, BodyGeometry, foot_rotation_np, max_pelvis_height
 from empose_core.data.motion.stance import (ANKLES, D, ELBOWS, HIPS, KNEES, SPINE, SPINE_SPLIT, TOES, WRISTS,
                                             ActionContext,
                                             begin, finish, head, state_distance, trunk)
@@ -57,27 +57,6 @@ def _pelvis_from_hips(geom: BodyGeometry, hip_zy: np.ndarray, x: float, pitch: f
     """Pelvis joint position whose (mean) hip joint is at ``hip_zy`` for a root pitched forward."""
     off = _rx(pitch) @ geom.hip_offset.mean(axis=0)
     return np.array([x, hip_zy[1] - off[1], hip_zy[0] - off[2]])
-
-
-def max_pelvis_height(geom: BodyGeometry, state: State, knee_min: float = 0.0) -> float:
-    """Highest pelvis (m) at the state's pelvis x/z and root rotation with both feet reachable by
-    legs whose knees bend at least ``knee_min`` rad (0: straight legs, the standing height)."""
-    from empose_core.data.motion.skeleton import KNEE
-    cy, sy = math.cos(state.root[0]), math.sin(state.root[0])
-    ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
-    rz = np.array([[math.cos(state.root[2]), -math.sin(state.root[2]), 0.0],
-                   [math.sin(state.root[2]), math.cos(state.root[2]), 0.0], [0.0, 0.0, 1.0]])
-    rot = ry @ _rx(state.root[1]) @ rz
-    j = geom.joints
-    best = math.inf
-    for side in range(2):
-        reach = float(np.linalg.norm(j[KNEE[side]] - j[HIP[side]] + _rx(knee_min) @ (j[ANKLE[side]] - j[KNEE[side]])))
-        off = rot @ (j[HIP[side]] - j[0])
-        fr = foot_rotation_np(state.foot_yaw[side], state.foot_pitch[side])
-        ankle = state.foot_pos[side] + fr @ (j[ANKLE[side]] - geom.foot_ref_rest[side])
-        dxz = math.hypot(state.pelvis[0] + off[0] - ankle[0], state.pelvis[2] + off[2] - ankle[2])
-        best = min(best, ankle[1] + math.sqrt(max(reach * reach - dxz * dxz, 0.0)) - off[1])
-    return best
 
 
 def leg_channels(geom: BodyGeometry, state: State) -> np.ndarray:
@@ -134,8 +113,9 @@ def _over_foot(state: State, side: int, frac: float) -> np.ndarray:
     return p
 
 
-def _centred(geom: BodyGeometry, state: State, frac_z: float = 1.0) -> np.ndarray:
-    """Pelvis between the feet (x), ``frac_z`` of the way to between them in z, as high as the legs reach."""
+def _centred(geom: BodyGeometry, state: State, frac_z: float = 1.0, knee: float = 6 * D) -> np.ndarray:
+    """Pelvis between the feet (x), ``frac_z`` of the way to between them in z, as high as the legs
+    reach with the knees bent ``knee`` rad."""
     p = state.pelvis.copy()
     centre = state.foot_pos.mean(axis=0)
     rest_dz = geom.standing_pelvis()[2] - geom.standing_feet()[:, 2].mean()
@@ -143,7 +123,7 @@ def _centred(geom: BodyGeometry, state: State, frac_z: float = 1.0) -> np.ndarra
     p[2] = p[2] + frac_z * (centre[2] + rest_dz - p[2])
     probe = state.copy()
     probe.pelvis = p
-    p[1] = min(geom.pelvis_height, max_pelvis_height(geom, probe) - 0.005)
+    p[1] = min(geom.pelvis_height, max_pelvis_height(geom, probe, knee))
     return p
 
 
@@ -175,7 +155,7 @@ def step_foot(ctx: ActionContext, tr: Track, side: int, f_target: np.ndarray, se
     t.root[2] = (1 if stance == 0 else -1) * ctx.u(1, 3) * D
     for frac in (shift, 0.6 * shift, 0.3 * shift, 0.0):  # a far-away foot limits the weight shift
         t.pelvis = _over_foot(tr.state, stance, frac)
-        h = max_pelvis_height(g, t) - 0.005
+        h = max_pelvis_height(g, t, ctx.knee_soft)
         if h > 0.85 * g.pelvis_height and _hip_extension_line(g, t, side) < 20 * D:
             probe = t.copy()
             probe.pelvis[1] = min(tr.state.pelvis[1], h)
@@ -214,15 +194,17 @@ def step_foot(ctx: ActionContext, tr: Track, side: int, f_target: np.ndarray, se
 
 # ---------------------------------------------------------------------------------- leg raises
 def _raise(ctx: ActionContext, tr: Track, side: int, offsets: dict, seconds: float, hold: float,
-           reps: int = 1, swing: bool = False) -> None:
-    """Weight over the other foot; add channel offsets to the raised leg (reps times); back."""
+           reps: int = 1, cap: float = CAP_LEGS, clear_s: float = 0.4) -> None:
+    """Weight over the other foot; add channel offsets to the raised leg (reps times); back.
+    ``cap``: peak angular speed (rad/s) of the moves; ``clear_s``: time to lift the foot off."""
     stance = 1 - side
     base = tr.state.copy()
     t = base.copy()
     t.pelvis = _over_foot(base, stance, ctx.u(0.6, 0.8))
     t.root[2] = (1 if stance == 0 else -1) * ctx.u(2, 4) * D
+    t.pelvis[1] = min(t.pelvis[1], max_pelvis_height(ctx.geom, t, ctx.knee_soft))
     t.arms[:, 0] = ctx.u(10, 35) * D  # arms out a little for balance
-    go(ctx, tr, t, ctx.u(0.8, 1.2), CAP_LEGS)
+    go(ctx, tr, t, ctx.u(0.8, 1.2), cap)
     shifted = tr.state.copy()
     contact = _contact_without(side)
     clear = _cleared(ctx.geom, shifted, side)
@@ -230,15 +212,15 @@ def _raise(ctx: ActionContext, tr: Track, side: int, offsets: dict, seconds: flo
         up = shifted.copy()
         for (row, col), v in offsets.items():
             up.ch[row[side] if isinstance(row, tuple) else row, col] = v
-        tr.move(ctx.move_frames(0.4, state_distance(tr.state, clear), CAP_LEGS), clear, contact=contact)
-        tr.move(ctx.move_frames(seconds, state_distance(clear, up), CAP_LEGS), up, contact=contact)
+        tr.move(ctx.move_frames(clear_s, state_distance(tr.state, clear), cap), clear, contact=contact)
+        tr.move(ctx.move_frames(seconds, state_distance(clear, up), cap), up, contact=contact)
         tr.hold(ctx.frames(hold), contact=contact)
-        tr.move(ctx.move_frames(seconds, state_distance(up, clear), CAP_LEGS), clear, contact=contact)
-        tr.move(ctx.move_frames(0.4, state_distance(clear, shifted), CAP_LEGS), shifted, contact=contact)
+        tr.move(ctx.move_frames(seconds, state_distance(up, clear), cap), clear, contact=contact)
+        tr.move(ctx.move_frames(clear_s, state_distance(clear, shifted), cap), shifted, contact=contact)
     back = base.copy()
     back.arms = tr.state.arms.copy()
-    go(ctx, tr, back, ctx.u(0.8, 1.2), CAP_LEGS)
-    go(ctx, tr, _arms_like(tr.state, base), 0.5, CAP_LEGS)
+    go(ctx, tr, back, ctx.u(0.8, 1.2), cap)
+    go(ctx, tr, _arms_like(tr.state, base), 0.5, cap)
 
 
 def _cleared(geom: BodyGeometry, shifted: State, side: int, height: float = 0.04) -> State:
@@ -274,6 +256,7 @@ def lb_swing(ctx, tr, neutral):
     base = tr.state.copy()
     t = base.copy()
     t.pelvis = _over_foot(base, stance, ctx.u(0.6, 0.8))
+    t.pelvis[1] = min(t.pelvis[1], max_pelvis_height(ctx.geom, t, ctx.knee_soft))
     t.arms[:, 0] = ctx.u(15, 40) * D
     go(ctx, tr, t, ctx.u(0.8, 1.2), CAP_LEGS)
     shifted = tr.state.copy()
@@ -310,6 +293,7 @@ def lb_rotate_out(ctx, tr, neutral):
     base = tr.state.copy()
     t = base.copy()
     t.pelvis = _over_foot(base, stance, ctx.u(0.65, 0.8))
+    t.pelvis[1] = min(t.pelvis[1], max_pelvis_height(ctx.geom, t, ctx.knee_soft))
     t.arms[:, 0] = ctx.u(15, 35) * D
     go(ctx, tr, t, ctx.u(0.8, 1.2), CAP_LEGS)
     shifted = tr.state.copy()

@@ -19,8 +19,8 @@ from empose_core.data.motion.stance import (COLLARS, D, ELBOWS, L_ELBOW, L_WRIST
 # head and shoulders, calibration (mostly still).
 CAP_ARMS = 2.3
 CAP_FAST = 9.5
-CAP_HEAD = 2.5
-CAP_CALIB = 0.7
+CAP_HEAD = 3.0
+CAP_CALIB = 0.8
 
 
 def go(ctx: ActionContext, tr: Track, target: State, seconds: float, cap: float, noise: float = 1.0) -> None:
@@ -302,10 +302,10 @@ def fast_wave(ctx, tr, neutral):
     up.ch[ELBOWS[s], 0] = ctx.u(30, 50) * D
     go(ctx, tr, up, ctx.u(0.5, 0.8), CAP_FAST)
     n = ctx.frames(ctx.u(1.5, 3.0))
-    f = ctx.u(2.0, 3.0) * ctx.speed
+    amp = ctx.u(15, 30) * D
+    f = min(ctx.u(1.5, 2.5) * ctx.speed, 0.9 * CAP_FAST / (2 * math.pi * amp))  # peak 2 pi f amp
     tt = np.arange(1, n + 1) / ctx.fps
     env = np.minimum(1.0, np.minimum(tt, tt[-1] - tt) / 0.25)
-    amp = ctx.u(20, 35) * D
     arms = np.broadcast_to(up.arms, (n, 2, 3)).copy()
     ch = np.broadcast_to(up.ch, (n, 21, 3)).copy()
     arms[:, s, 2] = up.arms[s, 2] + amp * env * np.sin(2 * math.pi * f * tt)
@@ -322,10 +322,12 @@ def fast_circles(ctx, tr, neutral):
     up.ch[list(ELBOWS), 0] = ctx.u(0, 8) * D
     go(ctx, tr, up, ctx.u(0.8, 1.2), CAP_FAST)
     n = ctx.frames(ctx.u(2.0, 4.0))
-    f = ctx.u(1.0, 1.6) * ctx.speed * ctx.choice([1.0, -1.0])
+    r0 = ctx.amplitude * ctx.u(25, 40) * D
+    # the swing plane turns at ~2 sin(65 deg) of the circle's rate: cap the frequency for that
+    f = min(ctx.u(1.0, 1.6) * ctx.speed, 0.9 * CAP_FAST / (2 * math.pi * r0 * 1.9)) * ctx.choice([1.0, -1.0])
     tt = np.arange(1, n + 1) / ctx.fps
     env = np.minimum(1.0, np.minimum(tt, tt[-1] - tt) / 0.4)
-    r = ctx.amplitude * ctx.u(25, 40) * D * env
+    r = r0 * env
     arms = np.broadcast_to(up.arms, (n, 2, 3)).copy()
     ph = 2 * math.pi * f * tt
     arms[:, :, 0] = 90 * D + (r * np.sin(ph))[:, None]
@@ -364,10 +366,11 @@ def fast_wrists(ctx, tr, neutral):
     t.ch[list(ELBOWS), 0] = ctx.u(80, 100) * D
     go(ctx, tr, t, ctx.u(0.6, 1.0), CAP_FAST)
     n = ctx.frames(ctx.u(1.5, 3.0))
-    f = ctx.u(1.5, 2.5) * ctx.speed * ctx.choice([1.0, -1.0])
+    r0 = ctx.u(12, 20) * D
+    f = min(ctx.u(1.5, 2.5) * ctx.speed, 0.9 * CAP_FAST / (2 * math.pi * 1.6 * r0)) * ctx.choice([1.0, -1.0])
     tt = np.arange(1, n + 1) / ctx.fps
     env = np.minimum(1.0, np.minimum(tt, tt[-1] - tt) / 0.3)
-    r = ctx.u(12, 20) * D * env
+    r = r0 * env
     arms = np.broadcast_to(t.arms, (n, 2, 3)).copy()
     ch = np.broadcast_to(t.ch, (n, 21, 3)).copy()
     for s, ph0 in ((0, 0.0), (1, math.pi)):
@@ -398,7 +401,7 @@ def hs_nod(ctx, tr, neutral):
         for flex in (a * ctx.u(35, 50) * D, -a * ctx.u(35, 55) * D):
             t = tr.state.copy()
             head(t, flexion=flex)
-            go(ctx, tr, t, ctx.u(1.0, 2.0), CAP_HEAD)
+            go(ctx, tr, t, ctx.u(0.6, 1.2), CAP_HEAD)
     t = tr.state.copy()
     head(t)
     go(ctx, tr, t, 1.0, CAP_HEAD)
@@ -410,7 +413,7 @@ def hs_turn(ctx, tr, neutral):
         for sgn in (1, -1):
             t = tr.state.copy()
             head(t, rotation_left=sgn * a * ctx.u(50, 70) * D)
-            go(ctx, tr, t, ctx.u(1.2, 2.5), CAP_HEAD)
+            go(ctx, tr, t, ctx.u(0.8, 1.6), CAP_HEAD)
     t = tr.state.copy()
     head(t)
     go(ctx, tr, t, 1.0, CAP_HEAD)
@@ -424,7 +427,7 @@ def hs_roll(ctx, tr, neutral):
             for sgn in (1, -1):
                 t = tr.state.copy()
                 head(t, lateral_left=sgn * a * ctx.u(30, 45) * D)
-                go(ctx, tr, t, ctx.u(1.2, 2.5), CAP_HEAD)
+                go(ctx, tr, t, ctx.u(0.8, 1.6), CAP_HEAD)
     else:
         n = ctx.frames(ctx.u(3.0, 6.0))
         f = ctx.speed / ctx.u(2.0, 3.0) * ctx.choice([1.0, -1.0])
@@ -446,8 +449,8 @@ def hs_shrug(ctx, tr, neutral):
     for _ in range(int(ctx.rng.integers(2, 5))):
         t = tr.state.copy()
         t.ch[list(COLLARS), 0] = ctx.u(12, 20) * D
-        go(ctx, tr, t, ctx.u(0.6, 1.2), CAP_HEAD)
-        pause(ctx, tr, 0.0, 0.4)
+        go(ctx, tr, t, ctx.u(0.4, 0.8), CAP_HEAD)
+        pause(ctx, tr, 0.0, 0.3)
         t = tr.state.copy()
         t.ch[list(COLLARS), 0] = neutral.ch[list(COLLARS), 0]
         go(ctx, tr, t, ctx.u(0.6, 1.2), CAP_HEAD)
@@ -477,7 +480,7 @@ def hs_torso_turn(ctx, tr, neutral):
             t.root[0] = neutral.root[0] + sgn * ctx.u(5, 12) * D
             if arms_out:
                 t.arms[:, 0] = ctx.u(60, 85) * D
-            go(ctx, tr, t, ctx.u(1.5, 2.5), CAP_HEAD)
+            go(ctx, tr, t, ctx.u(1.0, 1.8), CAP_HEAD)
     t = tr.state.copy()
     trunk(t)
     t.root[0] = neutral.root[0]
@@ -490,7 +493,7 @@ def hs_side_bend(ctx, tr, neutral):
     for sgn in (1, -1):
         t = tr.state.copy()
         trunk(t, lateral_left=sgn * a * ctx.u(20, 35) * D)
-        go(ctx, tr, t, ctx.u(1.5, 2.5), CAP_HEAD)
+        go(ctx, tr, t, ctx.u(1.0, 1.8), CAP_HEAD)
     t = tr.state.copy()
     trunk(t)
     go(ctx, tr, t, 1.2, CAP_HEAD)
@@ -547,46 +550,27 @@ def plan_head_and_shoulders(ctx: ActionContext) -> MotionPlan:
 def _head_left_right(ctx, tr):
     for sgn in (1, -1):
         t = tr.state.copy()
-        head(t, rotation_left=sgn * ctx.u(40, 60) * D)
-        go(ctx, tr, t, ctx.u(1.5, 2.5), CAP_CALIB)
+        head(t, rotation_left=sgn * ctx.u(20, 35) * D)
+        go(ctx, tr, t, ctx.u(0.6, 0.9), CAP_CALIB)
+        pause(ctx, tr, 0.1, 0.3)
     t = tr.state.copy()
     head(t)
-    go(ctx, tr, t, ctx.u(1.0, 1.5), CAP_CALIB)
+    go(ctx, tr, t, ctx.u(0.5, 0.8), CAP_CALIB)
 
 
 def _wrist_rotations(ctx, tr):
-    for p in (ctx.u(40, 60) * D, -ctx.u(40, 60) * D, 0.0):
+    for p in (ctx.u(15, 25) * D, -ctx.u(15, 25) * D, 0.0):
         t = tr.state.copy()
         t.ch[list(ELBOWS), 2] = p
-        go(ctx, tr, t, ctx.u(1.0, 2.0), CAP_CALIB)
+        go(ctx, tr, t, ctx.u(0.5, 0.8), CAP_CALIB)
 
 
 def _leg_raise(ctx, tr, side: int) -> None:
-    """Shift the weight over the other foot, raise one leg (hip and knee flexion), put it down."""
-    st = tr.state
-    stance = 1 - side
-    shift = st.foot_pos[stance] - st.foot_pos.mean(axis=0)
-    t = st.copy()
-    t.pelvis = st.pelvis + np.array([shift[0], 0.0, shift[2]]) * ctx.u(0.55, 0.75)
-    t.root[2] = (1 if stance == 0 else -1) * ctx.u(1, 3) * D
-    go(ctx, tr, t, ctx.u(1.0, 1.5), CAP_CALIB)
-    up = tr.state.copy()
-    from empose_core.data.motion.stance import ANKLES, HIPS, KNEES
-    up.ch[HIPS[side], 0] = ctx.u(35, 60) * D * ctx.amplitude
-    up.ch[KNEES[side], 0] = ctx.u(30, 80) * D
-    up.ch[ANKLES[side], 0] = -ctx.u(5, 20) * D
-    tr.move(ctx.move_frames(ctx.u(1.5, 2.5), state_distance(tr.state, up), CAP_CALIB), up,
-            contact=(side != 0, side != 1))
-    n = ctx.frames(ctx.u(0.5, 1.5))
-    tr.hold(n, contact=(side != 0, side != 1))
-    down = up.copy()
-    down.ch[[HIPS[side], KNEES[side], ANKLES[side]]] = 0.0
-    tr.move(ctx.move_frames(ctx.u(1.5, 2.5), state_distance(up, down), CAP_CALIB), down,
-            contact=(side != 0, side != 1))
-    back = tr.state.copy()
-    back.pelvis = st.pelvis.copy()
-    back.root = st.root.copy()
-    go(ctx, tr, back, ctx.u(1.0, 1.5), CAP_CALIB)
+    """Weight over the other foot, one leg raise (hip and knee flexion), down again."""
+    from empose_core.data.motion.actions_lower import _raise  # (actions_lower imports this module)
+    from empose_core.data.motion.stance import HIPS, KNEES
+    off = {(HIPS, 0): ctx.u(30, 45) * D * ctx.amplitude, (KNEES, 0): ctx.u(20, 45) * D}
+    _raise(ctx, tr, side, off, ctx.u(0.7, 1.0), ctx.u(0.2, 0.5), cap=CAP_CALIB, clear_s=1.2)
 
 
 def try_add(ctx: ActionContext, track: Track, builder, *args, spare_s: float = 0.0) -> bool:
@@ -600,41 +584,53 @@ def try_add(ctx: ActionContext, track: Track, builder, *args, spare_s: float = 0
 
 
 def _calib_tpose_part(ctx, tr):
-    pause(ctx, tr, 0.5, 1.5)
+    pause(ctx, tr, 0.2, 0.5)
     _head_left_right(ctx, tr)
+    pause(ctx, tr, 0.1, 0.3)
     _wrist_rotations(ctx, tr)
-    pause(ctx, tr, 0.3, 1.0)
+    pause(ctx, tr, 0.1, 0.3)
 
 
-def _calib_front_part(ctx, tr):
+def _calib_front_part(ctx, tr, wrists: bool = True):
     front = tr.state.copy()
     front.arms[:, 1] = 0.0
-    go(ctx, tr, front, ctx.u(2.0, 3.0), CAP_CALIB)
-    pause(ctx, tr, 0.3, 1.0)
+    go(ctx, tr, front, ctx.u(0.9, 1.3), 1.0)
+    pause(ctx, tr, 0.1, 0.3)
     _head_left_right(ctx, tr)
-    _wrist_rotations(ctx, tr)
+    if wrists:
+        pause(ctx, tr, 0.1, 0.3)
+        _wrist_rotations(ctx, tr)
 
 
 def _calib_arms_down(ctx, tr, neutral):
-    go(ctx, tr, neutral, ctx.u(2.0, 3.0), CAP_CALIB)
-    pause(ctx, tr, 0.3, 1.0)
+    go(ctx, tr, neutral, ctx.u(0.9, 1.3), 1.0)
+    pause(ctx, tr, 0.1, 0.4)
 
 
 def _calib_leg(ctx, tr, side):
     _leg_raise(ctx, tr, side)
-    pause(ctx, tr, 0.3, 1.0)
+    pause(ctx, tr, 0.1, 0.4)
 
 
 def plan_calibration(ctx: ActionContext) -> MotionPlan:
     """Calibration: in the T-pose turn the head left and right and rotate the wrists; the same with
-    the arms stretched in front; then arms down and one leg raise each; mostly still, slow.
-    Parts that do not fit a short clip are left out (from the end)."""
+    the arms stretched in front; then arms down and one leg raise each; small, slow moves with
+    short holds. Parts that do not fit a short clip are left out."""
     track, neutral = begin(ctx, arms_down=False)
     order = (0, 1) if ctx.rng.random() < 0.5 else (1, 0)
-    steps = [(_calib_tpose_part,), (_calib_front_part,), (_calib_arms_down, neutral),
-             (_calib_leg, order[0]), (_calib_leg, order[1])]
-    for step in steps:
-        if not try_add(ctx, track, *step):
+    tpose = (_calib_tpose_part,)
+    down = (_calib_arms_down, neutral)
+    legs = [(_calib_leg, order[0]), (_calib_leg, order[1])]
+    # the full protocol, or shorter variants when the clip is short (the leg raises come before
+    # the wrist rotations with the arms in front)
+    variants = [[tpose, (_calib_front_part, True), down] + legs, [tpose, (_calib_front_part, False), down] + legs,
+                [tpose, down] + legs, [tpose, down, legs[0]], [tpose, down], [tpose]]
+    for steps in variants:
+        trial = track.fork()
+        for step in steps:
+            step[0](ctx, trial, *step[1:])
+        if trial.num_frames <= ctx.remaining(track):
+            track.extend(trial)
             break
     finish(ctx, track)
     return track.build({"action": "calibration"})

@@ -33,7 +33,9 @@ motion), with these decisions:
   dorsiflexion in squats, which is larger than the active non-weight-bearing range.
 * shoulder abduction goes down to -60 deg (adduction across the body) so that crossed arms and
   horizontal adduction in front of the chest (40 deg past the midline at 90 deg elevation) are
-  reachable in the exponential-map swing; the swing angle itself is capped at 175 deg.
+  reachable in the exponential-map swing; the swing angle itself is capped at 175 deg (hips: 130).
+* forearm pronation/supination (+-80) is the elbow's twist about the forearm axis; the wrist keeps
+  flexion/extension, radial/ulnar deviation and a small twist.
 * channels the table does not mention get a small range so that the 1-3 deg naturalness noise has
   room: knee valgus +-3, elbow carrying angle +-3, wrist twist +-10, toe ad/abduction and inversion
   +-3, clavicle axial rotation +-5, knee axial rotation +-10 (table).

@@ -12,6 +12,7 @@ foot segment whose rest positions are :attr:`BodyGeometry.heel_rest` / ``toe_res
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -124,6 +125,35 @@ def foot_rotation_np(yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
     ry = np.stack([cy, z, sy, z, o, z, -sy, z, cy], -1).reshape(yaw.shape + (3, 3))
     rx = np.stack([o, z, z, z, cp, -sp, z, sp, cp], -1).reshape(pitch.shape + (3, 3))
     return ry @ rx
+
+
+def _rx_np(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def max_pelvis_height(geom: BodyGeometry, state, knee_min: float = 0.0) -> float:
+    """Highest pelvis (m) at the state's pelvis x/z and root rotation such that both feet are
+    reachable with knees bent at least ``knee_min`` rad (0: straight legs = the standing height).
+
+    ``state``: anything with ``pelvis`` (3,), ``root`` (yaw, pitch, roll), ``foot_pos`` (2, 3),
+    ``foot_yaw`` (2,), ``foot_pitch`` (2,) (a plan ``State``).
+    """
+    yaw, pitch, roll = (float(v) for v in state.root)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
+    rz = np.array([[math.cos(roll), -math.sin(roll), 0.0], [math.sin(roll), math.cos(roll), 0.0], [0.0, 0.0, 1.0]])
+    rot = ry @ _rx_np(pitch) @ rz
+    j = geom.joints
+    best = math.inf
+    for side in range(2):
+        reach = float(np.linalg.norm(j[KNEE[side]] - j[HIP[side]] + _rx_np(knee_min) @ (j[ANKLE[side]] - j[KNEE[side]])))
+        off = rot @ (j[HIP[side]] - j[0])
+        fr = foot_rotation_np(state.foot_yaw[side], state.foot_pitch[side])
+        ankle = state.foot_pos[side] + fr @ (j[ANKLE[side]] - geom.foot_ref_rest[side])
+        dxz = math.hypot(state.pelvis[0] + off[0] - ankle[0], state.pelvis[2] + off[2] - ankle[2])
+        best = min(best, ankle[1] + math.sqrt(max(reach * reach - dxz * dxz, 0.0)) - off[1])
+    return best
 
 
 def body_geometry(model, betas: torch.Tensor | None) -> BodyGeometry:

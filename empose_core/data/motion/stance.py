@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from empose_core.data.motion.plan import State, Track
-from empose_core.data.motion.skeleton import BodyGeometry
+from empose_core.data.motion.skeleton import BodyGeometry, max_pelvis_height
 
 D = math.pi / 180.0  # degrees -> radians
 
@@ -43,6 +43,7 @@ class ActionContext:
     speed: float
     amplitude: float
     outro_frames: int = 0
+    knee_soft: float = 6.0 * math.pi / 180.0  # knee flexion of relaxed standing (rad)
 
     def u(self, lo: float, hi: float) -> float:
         return float(self.rng.uniform(lo, hi))
@@ -71,8 +72,8 @@ def state_distance(a: State, b: State) -> float:
     arm = []
     for s in range(2):
         de = b.arms[s, 0] - a.arms[s, 0]
-        dphi = (b.arms[s, 1] - a.arms[s, 1]) * max(math.sin(min(a.arms[s, 0], math.pi / 2)),
-                                                   math.sin(min(b.arms[s, 0], math.pi / 2)))
+        # turning the plane of a swing of angle e rotates the arm by 2 sin(e / 2) per radian
+        dphi = (b.arms[s, 1] - a.arms[s, 1]) * 2.0 * math.sin(0.5 * max(a.arms[s, 0], b.arms[s, 0]))
         arm.append(math.hypot(de, dphi) + abs(b.arms[s, 2] - a.arms[s, 2]))
     return float(max(d.max(), max(arm), np.linalg.norm(b.root - a.root)))
 
@@ -113,6 +114,9 @@ def neutral_state(ctx: ActionContext, base: State) -> State:
     s.ch[[NECK, HEAD], 0] = u(-4, 6) * D / 2
     s.ch[[L_COLLAR, R_COLLAR], 0] = u(-3, 3) * D
     s.root[1] = u(-2, 4) * D
+    # relaxed standing: knees a little bent (straight knees only in the T-pose)
+    ctx.knee_soft = u(4, 8) * D
+    s.pelvis[1] = min(s.pelvis[1], max_pelvis_height(ctx.geom, s, ctx.knee_soft))
     return s
 
 
@@ -121,10 +125,11 @@ def begin(ctx: ActionContext, start: State | None = None, arms_down: bool = True
     the neutral posture. Reserves the outro (see :func:`finish`). Returns (track, neutral state)."""
     t0 = tpose_state(ctx.geom) if start is None else start
     track = Track(ctx.fps, t0, contact=(True, True), noise=0.25, geom=ctx.geom)
-    hold_in = max(1, int(round(ctx.u(0.5, 1.0) * ctx.fps)))
-    trans_in = max(1, int(round(ctx.u(1.0, 1.5) * ctx.fps)))
-    hold_out = max(1, int(round(ctx.u(0.5, 1.0) * ctx.fps)))
-    trans_out = max(1, int(round(ctx.u(1.0, 1.5) * ctx.fps)))
+    secs = np.array([ctx.u(0.5, 1.0), ctx.u(1.0, 1.5), ctx.u(0.5, 1.0), ctx.u(1.0, 1.5)])
+    budget = 0.8 * ctx.num_frames / ctx.fps  # very short clips get shorter holds and transitions
+    if secs.sum() > budget:
+        secs *= budget / secs.sum()
+    hold_in, trans_in, hold_out, trans_out = (max(1, int(round(x * ctx.fps))) for x in secs)
     ctx.outro_frames = trans_out + hold_out
     ctx._outro = (trans_out, hold_out)  # type: ignore[attr-defined]
     track.hold(hold_in - 1, noise=0.25)

@@ -208,7 +208,7 @@ class Gait:
         pelvis = np.empty((n, 3))
         for i in range(n):
             pelvis[i] = centre[i] + _rot_y(heading[i]) @ off
-        pelvis[:, 1] = g.pelvis_height - self.drop * self._moving(contact, fps)
+        pelvis[:, 1] = st.pelvis[1] - self.drop * self._moving(contact, fps)
         # local foot offsets along the heading (for rotation, arm swing)
         fwd = np.stack([np.sin(heading), np.zeros(n), np.cos(heading)], -1)
         dz = ((feet[:, 0] - feet[:, 1]) * fwd).sum(-1)  # left foot ahead of the right (m)

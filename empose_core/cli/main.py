@@ -22,6 +22,9 @@ SUBCOMMAND_MODULES = [
     "empose_core.cli.em_accuracy",
     "empose_core.cli.train",
     "empose_core.cli.model",
+    "empose_core.cli.import_reference",
+    "empose_core.cli.eval",
+    "empose_core.cli.node",
 ]
 
 

@@ -49,7 +49,15 @@ def shipped_checkpoints() -> list[str]:
     """Names of the checkpoints in :data:`SHIPPED_MODELS_DIR`."""
     if not SHIPPED_MODELS_DIR.is_dir():
         return []
-    return sorted(p.name for p in SHIPPED_MODELS_DIR.iterdir() if (p / CONFIG_FILE).is_file())
+    names = []
+    for p in sorted(SHIPPED_MODELS_DIR.iterdir()):
+        try:
+            fmt = json.loads((p / CONFIG_FILE).read_text()).get("format")
+        except (OSError, ValueError, AttributeError):
+            continue  # not a checkpoint folder (or unreadable): other assets live here too
+        if fmt == CHECKPOINT_FORMAT:
+            names.append(p.name)
+    return names
 
 
 def resolve_checkpoint(path_or_name: str | os.PathLike) -> Path:

@@ -24,6 +24,16 @@ data_files += _data('share/' + package_name + '/config', 'config/*.yaml')
 data_files += _data('share/' + package_name + '/rviz', 'rviz/*.rviz')
 data_files += _data('share/' + package_name + '/msg_defs', 'msg_defs/msg/*.msg')
 
+console_scripts = ['empose = empose_core.cli.main:main']
+# `ros2 run empose_ros sensor|estimator` needs these executables in lib/empose_ros (setup.cfg).
+# They are generic names, so they are only installed in a sourced ROS 2 environment (colcon
+# build); a plain `pip install` gets `empose node sensor|estimator` instead.
+if os.environ.get('AMENT_PREFIX_PATH') or os.environ.get('EMPOSE_ROS_SCRIPTS') == '1':
+    console_scripts += [
+        'sensor = empose_ros.rclpy_runtime:sensor_main',
+        'estimator = empose_ros.rclpy_runtime:estimator_main',
+    ]
+
 setup(
     name=package_name,
     version='0.1.0',
@@ -54,8 +64,6 @@ setup(
                 'with ROS 2 Jazzy nodes and a ROS-free PyTorch core.',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [
-            'empose = empose_core.cli.main:main',
-        ],
+        'console_scripts': console_scripts,
     },
 )

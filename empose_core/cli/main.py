@@ -24,7 +24,12 @@ SUBCOMMAND_MODULES = [
     "empose_core.cli.model",
     "empose_core.cli.import_reference",
     "empose_core.cli.eval",
-    "empose_core.cli.node",
+]
+# Commands contributed by other packages of this distribution, found by module name so that the
+# core never imports them (layering: the core never depends on the ROS adapters). Optional: a missing
+# plugin is silently left out.
+PLUGIN_MODULES = [
+    "empose_ros.cli",  # empose node sensor|estimator (ROS-free DDS runtime)
 ]
 
 
@@ -37,11 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"empose {__version__}")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
-    for name in SUBCOMMAND_MODULES:
+    for name in SUBCOMMAND_MODULES + PLUGIN_MODULES:
         try:
             module = importlib.import_module(name)
         except ImportError as exc:  # optional dependency missing: keep the rest usable
-            print(f"empose: warning: command module {name} unavailable ({exc})", file=sys.stderr)
+            if name not in PLUGIN_MODULES:
+                print(f"empose: warning: command module {name} unavailable ({exc})", file=sys.stderr)
             continue
         module.register(sub)
     return parser

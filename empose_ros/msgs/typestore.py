@@ -145,8 +145,16 @@ def get_typestore(directory: str | Path | None = None) -> Any:
     Args:
         directory: the ``.msg`` directory; None = :func:`msg_dir`.
     """
-    d = Path(directory) if directory is not None else msg_dir()
-    return _typestore_for(str(d.resolve()))
+    if directory is None:
+        return _default_typestore(os.environ.get(MSG_DIR_ENV))
+    return _typestore_for(str(Path(directory).resolve()))
+
+
+@functools.lru_cache(maxsize=4)
+def _default_typestore(env_dir: str | None) -> Any:
+    # The directory search touches the filesystem; messages are built per frame, so resolve it once
+    # (per value of EMPOSE_MSG_DIR).
+    return _typestore_for(str(msg_dir().resolve()))
 
 
 def _named_subtypes(desc: Any) -> list[str]:

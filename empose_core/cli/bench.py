@@ -1,4 +1,4 @@
-"""``empose bench [SUITE]``: timing suites (median ms after warm-up), as a table or JSON.
+"""``empose bench [SUITE]``: timing suites (default ``models``), as a table or JSON.
 
 ``SUITES`` maps a suite name to a :class:`Suite`; a new suite adds one entry (its ``run`` gets
 the parsed arguments and returns a JSON-ready dict, ``format`` turns that dict into text).
@@ -56,7 +56,25 @@ def _format_train(result: dict[str, Any]) -> str:
     return format_table(result)
 
 
+def _run_models(args: argparse.Namespace) -> dict[str, Any]:
+    from empose_core.bench.models import run_models_bench
+
+    models = [m.strip() for m in args.models.split(",") if m.strip()] if args.models else None
+    return run_models_bench(models, frames=args.frames, offline_frames=args.offline_frames,
+                            reference_frames=args.reference_frames, reference=not args.no_reference,
+                            compile=args.compile)
+
+
+def _format_models(result: dict[str, Any]) -> str:
+    from empose_core.bench.models import format_table
+
+    return format_table(result)
+
+
 SUITES: dict[str, Suite] = {
+    "models": Suite("estimator inference: streaming latency p50/p99 (1/2 threads), offline frames/s, peak RSS, "
+                    "and the reference-style path (full mesh + autograd) for comparison (--models, --frames)",
+                    _run_models, _format_models),
     "lbs": Suite("body-model skinning: full mesh, joints only, 12-vertex subset; B=1/256; 1/2 threads",
                  _run_lbs, _format_lbs),
     "data": Suite("training windows per second (virtual sensors + noise), in-process and 1/2 loader workers",
@@ -70,7 +88,8 @@ suites:
 {suites}
 
 examples:
-  empose bench                          # the lbs suite on the embedded default body model
+  empose bench                          # the models suite: lgd_rnn_6 and lgd_rnn_12 inference
+  empose bench models --models lgd_rnn_12 --frames 2000 --json
   empose bench lbs --model ~/smplh/neutral/model.npz --repeat 10
   empose bench lbs --json > lbs.json    # machine-readable rows (case, mode, batch, threads, median_ms)
   empose bench data                     # training-window throughput of the data pipeline
@@ -97,8 +116,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Run a timing suite and print a table (or JSON). Nothing is asserted; numbers are "
                     "medians over --repeat calls after a warm-up call.",
         epilog=EPILOG.format(suites=suites), formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("suite", nargs="?", default="lbs", choices=sorted(SUITES), metavar="SUITE",
-                   help=f"which suite to run: {', '.join(sorted(SUITES))} (default: lbs)")
+    p.add_argument("suite", nargs="?", default="models", choices=sorted(SUITES), metavar="SUITE",
+                   help=f"which suite to run: {', '.join(sorted(SUITES))} (default: models)")
     p.add_argument("--model", default="default", metavar="PATH|default",
                    help="body-model file (.npz or .pkl) or 'default' for the embedded model (default: default)")
     p.add_argument("--repeat", type=_positive_int, default=5, metavar="N",
@@ -107,6 +126,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="experiment config for the train suite (default: lgd_rnn_12)")
     p.add_argument("--device", default="auto", metavar="DEVICE",
                    help="device for the train suite: auto, cpu, cuda (default: auto)")
+    p.add_argument("--models", default=None, metavar="A,B",
+                   help="models suite: comma-separated shipped checkpoint names, checkpoint directories or "
+                        "experiment configs (untrained: timing only) (default: the shipped checkpoints, else "
+                        "lgd_rnn_6,lgd_rnn_12)")
+    p.add_argument("--frames", type=_positive_int, default=2000, metavar="N",
+                   help="models suite: streamed frames per latency number (default: 2000)")
+    p.add_argument("--offline-frames", type=_positive_int, default=10000, metavar="N",
+                   help="models suite: length of the offline recording (default: 10000)")
+    p.add_argument("--reference-frames", type=_positive_int, default=2560, metavar="N",
+                   help="models suite: frames for the reference-style offline rate (default: 2560)")
+    p.add_argument("--no-reference", action="store_true",
+                   help="models suite: skip the reference-style path (slow)")
+    p.add_argument("--compile", action="store_true",
+                   help="models suite: also time StreamingEstimator(compile=True) (minutes of torch.compile per model)")
     p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
     p.set_defaults(func=run)
 

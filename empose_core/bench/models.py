@@ -1,0 +1,363 @@
+"""Benchmark of the estimators at inference (``empose bench models``; the default ``empose bench`` suite).
+
+What is measured, per model (a shipped checkpoint of that name if there is one, a checkpoint
+directory, else an **untrained** network built from the experiment config of that name, labelled
+"untrained weights: timing only"; timings do not depend on the weight values), float32 on the CPU:
+
+* ``stream``: :meth:`~empose_core.streaming.StreamingEstimator.step` latency per frame at batch 1
+  (the whole per-frame path: checks, sensor mapping, deploy normalisation, LSTM step, N LGD steps,
+  world outputs), p50 / p99 / max over ``frames`` frames after ``warmup`` frames, with 1 and 2 threads;
+* ``offline``: :meth:`~empose_core.streaming.StreamingEstimator.run_offline` frames per second over an
+  ``offline_frames`` recording (1 and 2 threads);
+* ``reference-style``: the same model run the way the EM-POSE reference computes: the library
+  :class:`~empose_core.models.estimator.Estimator` (LGD with ``torch.autograd.grad``) whose renderer
+  skins the **full mesh** (all vertices and joints of the body model) and builds the sensor frames from
+  full-mesh normals in every LGD step, over 256-frame chunks with the LSTM state carried over, under
+  ``torch.no_grad`` (the gradient steps re-enable autograd), 2 threads; its offline frames per second
+  over ``reference_frames`` frames (a rate: fewer frames than the lean run to keep the suite short),
+  and its streaming latency (T = 1 chunks) over ``reference_stream_frames`` frames;
+* ``speedup`` = offline fps / reference-style offline fps (2 threads each);
+* with ``compile``: streaming latency of ``StreamingEstimator(compile=True)`` (1 and 2 threads) and
+  the compilation time (torch caches compiled code on disk: a second run compiles in seconds);
+* ``peak_rss_mb``: the peak resident set size of the process while the lean paths of the model ran
+  (``VmHWM`` after resetting it through ``/proc/self/clear_refs``; where that is not possible, the
+  process peak so far), and the same for the reference-style path.
+
+Input: a synthetic recording (smooth random motion of the model's body model rendered through the
+virtual sensors of all 12 sites, 120 Hz timestamps, all sensors valid), the same for every model.
+Timings depend on the machine and its load (``load_average`` is recorded before and after); they
+are reported, never asserted.
+"""
+from __future__ import annotations
+
+import math
+import os
+import platform
+import time
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from empose_core.errors import InputError
+
+DEFAULT_MODELS: tuple[str, ...] = ("lgd_rnn_6", "lgd_rnn_12")
+REFERENCE_CHUNK = 256
+RATE_HZ = 120.0
+
+
+# ------------------------------------------------------------------------------------------------
+# model and input
+
+
+def resolve_model(spec: str):
+    """``(estimator, label, source)`` for a shipped checkpoint name, a checkpoint directory, or an
+    experiment config name (untrained network)."""
+    from empose_core.models import build_estimator, load_checkpoint, shipped_checkpoints
+
+    if spec in shipped_checkpoints() or os.path.isdir(spec):
+        est, info = load_checkpoint(spec)
+        return est, "trained checkpoint", str(info.get("path", spec))
+    from empose_core.train.trainer import config_names, load_experiment_config
+
+    try:
+        cfg = load_experiment_config(spec)
+    except Exception as exc:  # noqa: BLE001 - report what the user can pass instead
+        raise InputError(f"--models: {spec!r} is neither a shipped checkpoint ({shipped_checkpoints() or 'none'}), "
+                         f"a checkpoint directory, nor an experiment config ({', '.join(config_names())}): "
+                         f"{exc}") from None
+    torch.manual_seed(0)
+    return build_estimator(cfg.model).eval(), "untrained weights: timing only", f"config {spec}"
+
+
+def synthetic_recording(body_model, frames: int, seed: int = 0, rate_hz: float = RATE_HZ):
+    """A ``frames``-long stream of the 12 virtual sensors of smooth random motion (SMPL frame):
+    ``(SensorMeasurements (T, 12, ...), timestamps (T,))``."""
+    from empose_core.sensors.measurements import SensorMeasurements
+    from empose_core.sensors.offsets import random_subject_offsets
+    from empose_core.sensors.virtual import VirtualSensors
+
+    g = torch.Generator().manual_seed(seed)
+    t = torch.arange(frames, dtype=torch.float64)[:, None] / rate_hz
+    freq = 0.2 + 0.8 * torch.rand(1, 66, generator=g, dtype=torch.float64)
+    phase = 2 * math.pi * torch.rand(1, 66, generator=g, dtype=torch.float64)
+    amp = 0.3 * torch.rand(1, 66, generator=g, dtype=torch.float64)
+    pose = amp * torch.sin(2 * math.pi * freq * t + phase)
+    pose[:, 1] += 0.5 * t[:, 0]  # slow turn about +y
+    trans = torch.stack([0.3 * torch.sin(0.3 * t[:, 0]), 0.9 + 0.02 * torch.sin(2.0 * t[:, 0]),
+                         0.3 * torch.cos(0.2 * t[:, 0])], -1)
+    betas = torch.randn(10, generator=g, dtype=torch.float64).clamp(-2, 2)
+    vs = VirtualSensors(body_model, "12")
+    dt = body_model.dtype
+    with torch.no_grad():
+        m = vs.measurements(pose[None].to(dt), betas.to(dt), trans[None].to(dt), offsets=random_subject_offsets(seed))
+    meas = SensorMeasurements(m.positions[0], m.rotations[0], m.mask[0], m.names)
+    return meas, t[:, 0].numpy()
+
+
+# ------------------------------------------------------------------------------------------------
+# the reference-style path
+
+
+class FullMeshRenderer(nn.Module):
+    """``SensorRenderer`` of the estimator computed the reference way: full-mesh skinning (all
+    vertices and joints) and sensor frames from the full mesh (its faces searched every call)."""
+
+    def __init__(self, estimator):
+        super().__init__()
+        from empose_core.sensors.sets import SENSOR_SET_12
+
+        vs = estimator.renderer.sensors
+        object.__setattr__(self, "_bm", estimator.body_model)
+        self.sites = vs.sites.select(SENSOR_SET_12)
+        self.register_buffer("active", torch.tensor(estimator.active, dtype=torch.long), persistent=False)
+
+    @property
+    def body_model(self):
+        return self._bm
+
+    def forward(self, theta, beta, offset_t, offset_r):
+        from empose_core.sensors.virtual import virtual_sensors_from_mesh
+
+        bm = self._bm
+        out = bm(theta.reshape(-1, 22, 3), beta)
+        sp = virtual_sensors_from_mesh(out.vertices, bm.faces, self.sites, offsets=(offset_t, offset_r))
+        p, r = sp.positions, sp.rotations
+        ref = p[:, 0]
+        joints = out.joints[:, :22]
+        return (p - ref[:, None]).index_select(1, self.active), r.index_select(1, self.active), joints, joints[:, 0] - ref
+
+
+def reference_style_estimator(estimator):
+    """A copy of ``estimator`` (same weights) whose renderer is a :class:`FullMeshRenderer`."""
+    from empose_core.models.estimator import build_estimator
+
+    ref = build_estimator(estimator.cfg, body_model=estimator.body_model)
+    ref.load_state_dict(estimator.state_dict())
+    ref.eval()
+    object.__setattr__(ref, "renderer", FullMeshRenderer(ref))
+    return ref
+
+
+def _reference_batches(meas, chunk: int):
+    from empose_core.sensors.normalisation import deploy_normalise
+
+    pn, rn, mn, frame = deploy_normalise(meas.positions[None], meas.rotations[None], meas.mask[None], 0)
+    t = pn.shape[1]
+    for s in range(0, t, chunk):
+        e = min(t, s + chunk)
+        yield {"positions": pn[:, s:e], "rotations": rn[:, s:e], "mask": mn[:, s:e], "frame_valid": frame.valid[:, s:e]}
+
+
+def run_reference_style(estimator, meas, chunk: int = REFERENCE_CHUNK) -> float:
+    """Seconds to run the reference-style estimator over ``meas`` in ``chunk``-frame chunks."""
+    ref = reference_style_estimator(estimator)
+    state = None
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        for batch in _reference_batches(meas, chunk):
+            out = ref(batch, state)
+            state = out["state"]
+    return time.perf_counter() - t0
+
+
+# ------------------------------------------------------------------------------------------------
+# measurements
+
+
+def _reset_peak_rss() -> bool:
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_rss_mb() -> float:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _frame_inputs(meas, stamps, n: int, start: int = 0):
+    from empose_core.streaming.types import TrackerInput
+
+    t = meas.positions.shape[0]
+    return [TrackerInput(float(stamps[(start + i) % t] + ((start + i) // t) * (t / RATE_HZ)),
+                         meas.positions[(start + i) % t], meas.rotations[(start + i) % t],
+                         meas.mask[(start + i) % t], meas.names) for i in range(n)]
+
+
+def _percentiles(ms: np.ndarray) -> dict[str, float]:
+    return {"p50_ms": round(float(np.percentile(ms, 50)), 4), "p99_ms": round(float(np.percentile(ms, 99)), 4),
+            "max_ms": round(float(ms.max()), 4), "mean_ms": round(float(ms.mean()), 4)}
+
+
+def bench_stream(estimator, meas, stamps, frames: int, threads: int, warmup: int | None = None,
+                 compile: bool = False) -> dict[str, float]:
+    """Streaming latency over ``frames`` frames after ``warmup`` (default min(100, frames)) untimed ones."""
+    from empose_core.streaming import StreamingEstimator
+
+    warmup = min(100, frames) if warmup is None else warmup
+    se = StreamingEstimator(estimator, threads=threads, shape_warmup_s=2.0, compile=compile)
+    if compile and not se.compiled:
+        return {"compiled": False}
+    for f in _frame_inputs(meas, stamps, warmup):
+        se.step(f)
+    lat = np.array([se.step(f).latency_s for f in _frame_inputs(meas, stamps, frames, start=warmup)]) * 1e3
+    out = _percentiles(lat)
+    out["frames"] = int(frames)
+    out["invalid_frames"] = int(se.stats.invalid_total)
+    if compile:
+        out["compiled"] = True
+        out["compile_seconds"] = round(se.compile_seconds, 1)
+    return out
+
+
+def bench_reference_stream(estimator, meas, frames: int, threads: int) -> dict[str, float]:
+    ref = reference_style_estimator(estimator)
+    old = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    state = None
+    lat = []
+    try:
+        with torch.no_grad():
+            for i, batch in enumerate(_reference_batches(meas.frames(0, frames + 5), 1)):
+                t0 = time.perf_counter()
+                out = ref(batch, state)
+                state = out["state"]
+                if i >= 5:
+                    lat.append(time.perf_counter() - t0)
+    finally:
+        torch.set_num_threads(old)
+    out = _percentiles(np.array(lat) * 1e3)
+    out["frames"] = len(lat)
+    return out
+
+
+def default_models() -> list[str]:
+    """The shipped checkpoints when there are any, else the configs of :data:`DEFAULT_MODELS`."""
+    from empose_core.models import shipped_checkpoints
+
+    return shipped_checkpoints() or list(DEFAULT_MODELS)
+
+
+def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, offline_frames: int = 10000,
+                     reference_frames: int = 2560, reference_stream_frames: int = 100,
+                     threads: Sequence[int] = (1, 2), chunk: int = 1024, seed: int = 0,
+                     reference: bool = True, compile: bool = False) -> dict[str, Any]:
+    """Time every model of ``models`` (module docstring); returns a JSON-ready dict.
+
+    Per model: ``stream_p50_ms`` / ``stream_p99_ms`` / ``stream_max_ms`` (1 thread), ``stream``
+    (per thread count), ``offline_fps`` (the largest thread count), ``offline`` (per thread count),
+    ``reference_style_offline_fps``, ``reference_style_stream`` (1 thread), ``speedup``,
+    ``peak_rss_mb`` and ``reference_style_peak_rss_mb``; with ``compile`` also ``stream_compiled``
+    (``StreamingEstimator(compile=True)``, per thread count) and ``stream_compiled_p50_ms`` /
+    ``stream_compiled_p99_ms`` (1 thread).
+    """
+    from empose_core.streaming import StreamingEstimator
+
+    models = default_models() if models is None else list(models)
+    for name, v in (("frames", frames), ("offline_frames", offline_frames), ("reference_frames", reference_frames)):
+        if int(v) < 1:
+            raise InputError(f"{name} must be positive, got {v}")
+    top = max(threads)
+    load_before = os.getloadavg()
+    rows = []
+    recordings: dict[str, tuple] = {}
+    for spec in models:
+        est, label, source = resolve_model(spec)
+        key = est.cfg.body_model
+        if key not in recordings:
+            recordings[key] = synthetic_recording(est.body_model, max(offline_frames, reference_frames if reference else 1,
+                                                                       frames + 100), seed)
+        meas, stamps = recordings[key]
+        measured = _reset_peak_rss()
+        row: dict[str, Any] = {"model": spec, "weights": label, "source": source, "kind": est.cfg.kind,
+                               "sensors": est.cfg.sensors, "lgd_iterations": est.cfg.num_iterations if est.cfg.is_lgd
+                               else None, "parameters": est.num_parameters, "stream": {}, "offline": {}}
+        for nt in threads:
+            row["stream"][str(nt)] = bench_stream(est, meas, stamps, frames, nt)
+        off = meas.frames(0, offline_frames)
+        for nt in threads:
+            se = StreamingEstimator(est, threads=nt)
+            se.run_offline(off.frames(0, min(offline_frames, 256)), stamps[:min(offline_frames, 256)])  # warm-up
+            res = se.run_offline(off, stamps[:offline_frames], chunk=chunk)
+            row["offline"][str(nt)] = {"fps": round(offline_frames / res.seconds, 1), "seconds": round(res.seconds, 3),
+                                       "frames": offline_frames}
+        row["peak_rss_mb"] = round(_peak_rss_mb(), 1)
+        row["peak_rss_method"] = "VmHWM (reset per model)" if measured else "process peak so far"
+        one = row["stream"][str(min(threads))]
+        row["stream_p50_ms"], row["stream_p99_ms"], row["stream_max_ms"] = one["p50_ms"], one["p99_ms"], one["max_ms"]
+        row["stream_threads"] = min(threads)
+        if compile:
+            row["stream_compiled"] = {str(nt): bench_stream(est, meas, stamps, frames, nt, compile=True)
+                                      for nt in threads}
+            comp = row["stream_compiled"][str(min(threads))]
+            if comp.get("compiled"):
+                row["stream_compiled_p50_ms"], row["stream_compiled_p99_ms"] = comp["p50_ms"], comp["p99_ms"]
+        row["offline_fps"] = row["offline"][str(top)]["fps"]
+        row["offline_threads"] = top
+        if reference:
+            _reset_peak_rss()
+            old = torch.get_num_threads()
+            torch.set_num_threads(top)
+            try:
+                sec = run_reference_style(est, meas.frames(0, reference_frames))
+            finally:
+                torch.set_num_threads(old)
+            row["reference_style_offline_fps"] = round(reference_frames / sec, 1)
+            row["reference_style_frames"] = reference_frames
+            row["reference_style_stream"] = bench_reference_stream(est, meas, reference_stream_frames, min(threads))
+            row["reference_style_peak_rss_mb"] = round(_peak_rss_mb(), 1)
+            row["speedup"] = round(row["offline_fps"] / row["reference_style_offline_fps"], 2)
+        rows.append(row)
+    return {"suite": "models", "torch": torch.__version__, "python": platform.python_version(),
+            "machine": platform.machine(), "processor": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(), "load_average_before": [round(x, 2) for x in load_before],
+            "load_average_after": [round(x, 2) for x in os.getloadavg()], "dtype": "float32",
+            "frames": frames, "offline_frames": offline_frames, "rate_hz": RATE_HZ, "threads": list(threads),
+            "rows": rows}
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """A text table of :func:`run_models_bench`'s result."""
+    threads = result["threads"]
+    lines = [f"Estimator inference, float32 CPU (torch {result['torch']}, {result['cpus']} CPUs, load average "
+             f"{result['load_average_before'][0]:.2f} -> {result['load_average_after'][0]:.2f}); "
+             f"streaming over {result['frames']} frames at batch 1, offline over {result['offline_frames']} frames", ""]
+    for r in result["rows"]:
+        lines.append(f"{r['model']}: {r['kind']}, {r['sensors']} sensors, N={r['lgd_iterations']}, "
+                     f"{r['parameters']:,} parameters ({r['weights']}; {r['source']})")
+        for nt in threads:
+            s = r["stream"][str(nt)]
+            o = r["offline"][str(nt)]
+            lines.append(f"  {nt} thread{'s' if nt > 1 else ' '}  stream p50 {s['p50_ms']:7.2f} ms  p99 {s['p99_ms']:7.2f} ms  "
+                         f"max {s['max_ms']:7.2f} ms   offline {o['fps']:9.1f} frames/s")
+        for nt, comp in (r.get("stream_compiled") or {}).items():
+            lines.append(f"  {nt} thread{'s' if int(nt) > 1 else ' '}  compiled p50 {comp['p50_ms']:5.2f} ms  p99 "
+                         f"{comp['p99_ms']:7.2f} ms  max {comp['max_ms']:7.2f} ms   (torch.compile "
+                         f"{comp['compile_seconds']:.0f} s)" if comp.get("compiled")
+                         else "  compiled: torch.compile failed (see the log)")
+        if "reference_style_offline_fps" in r:
+            rs = r["reference_style_stream"]
+            lines.append(f"  reference-style (full mesh + autograd, {REFERENCE_CHUNK}-frame chunks): offline "
+                         f"{r['reference_style_offline_fps']:.1f} frames/s ({r['offline_threads']} threads), stream p50 "
+                         f"{rs['p50_ms']:.1f} ms p99 {rs['p99_ms']:.1f} ms (1 thread); speedup {r['speedup']:.1f}x")
+        lines.append(f"  peak RSS {r['peak_rss_mb']:.0f} MB" + (f" (reference-style {r['reference_style_peak_rss_mb']:.0f} MB)"
+                                                            if "reference_style_peak_rss_mb" in r else ""))
+        lines.append("")
+    return "\n".join(lines).rstrip()
+
+
+__all__ = ["DEFAULT_MODELS", "default_models", "run_models_bench", "format_table", "resolve_model", "synthetic_recording",
+           "reference_style_estimator", "FullMeshRenderer"]

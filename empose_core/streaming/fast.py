@@ -1,0 +1,657 @@
+"""The lean inference path of an LGD estimator: precomputed tensors, fused layers, an explicit gradient.
+
+:class:`LeanModel` evaluates exactly the network of an :class:`~empose_core.models.estimator.Estimator`
+in evaluation mode (dropout off, BatchNorm with its running statistics) on ``B`` independent rows,
+with the work that depends only on the weights and the body model done once at construction:
+
+* **renderer**: the body model is reduced to the 22 body joints and the vertices the active sensors'
+  frames need (sites, auxiliary vertices, 1-rings: ~90 of them). Hand joints are identity in every
+  estimate, so their skinning weights are folded into their nearest body ancestor (exact: a vertex
+  skinned to a joint with identity rotation below the wrist moves rigidly with the wrist). Padding
+  faces of the rings are degenerate (site, site, site) so they add a zero normal and no mask is needed.
+  The degenerate-frame fallback of :func:`~empose_core.sensors.frames.frame_from_normal_tangent`
+  (tangent parallel to the normal) is left out: it never triggers on a body mesh.
+* **gradient**: ``dL_r/dtheta`` and ``dL_r/dbeta`` of the reconstruction loss
+  (:func:`~empose_core.models.lgd.reconstruction_loss`) are computed in closed form instead of by
+  autograd (about 10x faster at batch 1, no graph): reverse-mode by hand through the loss, the offsets,
+  the sensor frames (normalisations and cross products) and the skinning; through the kinematic
+  chain with *torques*: a world rotation ``omega`` at joint j turns its whole subtree about ``X_j``, so
+  ``dL/domega_j = sum_{k in sub(j)} (tau_k + X_k x gX_k) - X_j x sum_{k in sub(j)} gX_k`` with
+  ``tau_k = vee(gG_k G_k^T - G_k gG_k^T)``; subtree sums are one (22, 22) matmul. The local rotation
+  gradient ``G_j^T dL/domega_j`` maps to axis-angle with the transposed right Jacobian of SO(3),
+  ``J_r(theta)^T g = g + a theta x g + b theta x (theta x g)``, ``a = (1 - cos phi) / phi^2``,
+  ``b = (phi - sin phi) / phi^3``. Tested against autograd of the library renderer.
+* **networks**: BatchNorm folded into the preceding Linear, the two LGD iteration MLPs (pose and
+  shape, same input) evaluated together (first layer one matmul, hidden and output layers one
+  batched matmul), the two init heads fused, the LSTM stepped by hand for one frame (gate order
+  permuted to i, f, o, g so one sigmoid covers three gates) and by ``nn.LSTM`` for a whole chunk.
+
+Everything runs under ``torch.inference_mode`` by the callers; nothing here keeps a graph.
+
+Frames and units: the deploy-normalised frame of the model (SMPL axes: y up, facing +z, +x = the
+subject's left), positions relative to the root-proxy (back) sensor; metres, radians.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from empose_core.errors import InputError
+from empose_core.models.features import build_features
+from empose_core.models.lgd import POSE_DIM
+from empose_core.rotations import axis_angle_to_matrix
+from empose_core.sensors.sets import ROOT_PROXY_SENSOR, SENSOR_NAMES
+
+NUM_BODY_JOINTS = 22
+_EPS = 1e-12  # the clamp of empose_core.sensors.frames.safe_normalize
+_LOSS_EPS = 1e-12  # inside the square roots of reconstruction_loss
+
+
+@dataclass
+class RenderResult:
+    """Rendered active sensors and body of ``B`` estimates (normalised frame, trans = 0).
+
+    Attributes:
+        positions: ``(B, M, 3)`` sensor positions relative to the rendered back sensor (m).
+        rotations: ``(B, M, 3, 3)`` sensor rotations.
+        joints: ``(B, 22, 3)`` posed joints (root at the rest pelvis J0, trans = 0).
+        joint_rotations: ``(B, 22, 3, 3)`` global joint rotations.
+        reference: ``(B, 3)`` the rendered back sensor's position (the deploy origin of the render).
+        rest_pelvis: ``(B, 3)`` J0(beta).
+        pos_residual: ``(B, M)`` ``||p - p^||`` per sensor (m), when measurements were given.
+        rot_residual: ``(B, M)`` ``||R - R^||_F`` per sensor, when measurements were given.
+        grad_theta: ``(B, 66)`` dL_r/dtheta, when asked for.
+        grad_beta: ``(B, 10)`` dL_r/dbeta, when asked for.
+    """
+
+    positions: torch.Tensor
+    rotations: torch.Tensor
+    joints: torch.Tensor
+    joint_rotations: torch.Tensor
+    reference: torch.Tensor
+    rest_pelvis: torch.Tensor
+    pos_residual: torch.Tensor | None = None
+    rot_residual: torch.Tensor | None = None
+    grad_theta: torch.Tensor | None = None
+    grad_beta: torch.Tensor | None = None
+
+
+def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return torch.linalg.cross(a, b, dim=-1)
+
+
+# Products of stacks of 3x3 matrices / 3-vectors. Batched matmul costs more than the work for such
+# tiny matrices: few matrices -> one broadcast multiply and a sum (fewest ops); many -> three
+# multiply-adds over the inner index (no 27-element temporaries).
+_SMALL = 4096
+
+
+def _mm33(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a @ b`` for broadcastable stacks of 3x3 matrices."""
+    if a.numel() <= _SMALL:
+        return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
+    out = a[..., :, 0:1] * b[..., 0:1, :]
+    out = torch.addcmul(out, a[..., :, 1:2], b[..., 1:2, :])
+    return torch.addcmul(out, a[..., :, 2:3], b[..., 2:3, :])
+
+
+def _mv3(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``a @ v`` for stacks of 3x3 matrices and 3-vectors."""
+    if a.numel() <= _SMALL:
+        return (a * v[..., None, :]).sum(-1)
+    out = a[..., :, 0] * v[..., 0:1]
+    out = torch.addcmul(out, a[..., :, 1], v[..., 1:2])
+    return torch.addcmul(out, a[..., :, 2], v[..., 2:3])
+
+
+def _mtv3(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``a^T @ v`` for stacks of 3x3 matrices and 3-vectors."""
+    if a.numel() <= _SMALL:
+        return (a * v[..., :, None]).sum(-2)
+    out = a[..., 0, :] * v[..., 0:1]
+    out = torch.addcmul(out, a[..., 1, :], v[..., 1:2])
+    return torch.addcmul(out, a[..., 2, :], v[..., 2:3])
+
+
+def _mix(x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    """``out[b, j, c] = sum_k x[b, k, c] m[k, j]`` as one 2-D matmul (``x (B, K, C)``, ``m (K, J)``)."""
+    b, k, c = x.shape
+    return (x.transpose(1, 2).reshape(b * c, k) @ m).view(b, c, -1).transpose(1, 2)
+
+
+def _normalise(v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``safe_normalize`` of :mod:`empose_core.sensors.frames`, and the inverse norm for the backward."""
+    inv = (v * v).sum(-1, keepdim=True).clamp_min(_EPS * _EPS).rsqrt()
+    return v * inv, inv
+
+
+def _normalise_backward(out: torch.Tensor, inv: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    # treats every vector as longer than the clamp (true on a body mesh; shorter ones give garbage
+    # frames in the forward pass anyway)
+    return inv * (g - out * (out * g).sum(-1, keepdim=True))
+
+
+class LeanRenderer:
+    """The active sensors of a body estimate (``SensorRenderer`` of the estimator, deploy mode),
+    with the closed-form reconstruction-loss gradient (module docstring).
+
+    Args:
+        estimator: an LGD or baseline :class:`~empose_core.models.estimator.Estimator` with
+            ``normalisation='deploy'``; its body model, site table and active sensors are used.
+        offset_t: ``(12, 3)`` translational offsets (S_ORDER, site frame, metres) or None (zero).
+        offset_r: ``(12, 3, 3)`` rotational offsets or None (identity).
+    """
+
+    def __init__(self, estimator, offset_t: torch.Tensor | None = None, offset_r: torch.Tensor | None = None):
+        bm = estimator.body_model
+        vs = estimator.renderer.sensors
+        dt, dev = bm.dtype, bm.device
+        self.dtype, self.device = dt, dev
+        self.active = tuple(int(i) for i in estimator.active)
+        if self.active[0] != SENSOR_NAMES.index(ROOT_PROXY_SENSOR):
+            raise InputError(f"the lean renderer needs the root-proxy sensor {ROOT_PROXY_SENSOR!r} first in the "
+                             f"model's sensors, got {[SENSOR_NAMES[i] for i in self.active]}")
+        names = [vs.names[i] for i in self.active]
+        sites = vs.sites.select(names)
+        ids = sites.subset_vertex_ids()
+        pos = {v: i for i, v in enumerate(ids)}
+        idt = torch.tensor(ids, dtype=torch.long, device=dev)
+        nj = NUM_BODY_JOINTS
+        parents = [int(p) for p in bm.data.parents[:nj]]
+        parents[0] = -1
+        if any(p >= j for j, p in enumerate(parents) if j):
+            raise InputError("body model: the first 22 joints must be ordered parents first")
+        self.parents = torch.tensor(parents, dtype=torch.long, device=dev)
+        # hand joints -> nearest body ancestor (exact for identity hand rotations)
+        anc = []
+        for j in range(bm.num_joints):
+            a = j
+            while a >= nj:
+                a = int(bm.data.parents[a])
+            anc.append(a)
+        w = bm.weights[idt]  # (n, J)
+        self.weights = torch.zeros(len(ids), nj, dtype=dt, device=dev).index_add_(
+            1, torch.tensor(anc, dtype=torch.long, device=dev), w).contiguous()
+        self.weights_t = self.weights.t().contiguous()  # (22, n)
+        k = bm.num_betas
+        self.joint_template = bm.joint_template[:nj].contiguous()
+        self.joint_shapedirs = bm.joint_shapedirs.reshape(k, -1, 3)[:, :nj].reshape(k, nj * 3).contiguous()
+        cols = (idt[:, None] * 3 + torch.arange(3, device=dev)).reshape(-1)
+        self.v_template = bm.v_template[idt].contiguous()
+        self.shapedirs = bm.shapedirs[:, cols].contiguous()  # (K, 3n)
+        self.posedirs = None
+        if bm.has_posedirs and bm.posedirs.shape[0]:
+            self.posedirs = bm.posedirs[: 9 * (nj - 1), cols].contiguous()  # body joints only
+        m = len(self.active)
+        self.site = torch.tensor([pos[v] for v in sites.vertex_ids], dtype=torch.long, device=dev)
+        self.aux = torch.tensor([pos[v] for v in sites.aux_ids], dtype=torch.long, device=dev)
+        kmax = max(len(f) for f in sites.ring_faces)
+        ring = torch.empty(m, kmax, 3, dtype=torch.long)
+        for s, faces in enumerate(sites.ring_faces):
+            for i in range(kmax):
+                ring[s, i] = torch.tensor([pos[c] for c in faces[i]]) if i < len(faces) else int(self.site[s])
+        self.ring = ring.to(dev)
+        self.ring_flat = self.ring.reshape(-1)
+        self.num_ring = kmax
+        scatter_index = torch.cat([self.site, self.aux, self.ring_flat])
+        # gradient scatter (site, aux, ring corners -> subset vertices) as a dense 0/1 matrix: one matmul
+        self.scatter = torch.zeros(len(ids), len(scatter_index), dtype=dt, device=dev)
+        self.scatter[scatter_index, torch.arange(len(scatter_index), device=dev)] = 1.0
+        self.scatter_t = self.scatter.t().contiguous()
+        # subtree indicator D[j, k] = 1 if k is j or below j; P: rel = P @ J (rel_j = J_j - J_parent)
+        d = torch.eye(nj, dtype=dt)
+        for j in range(nj - 1, 0, -1):
+            d[parents[j]] += d[j]
+        d = (d > 0).to(dt)
+        self.subtree_t = d.t().contiguous().to(dev)  # right-multiplied: (.., 22) @ D^T = sums over subtrees
+        self.subtree = d.contiguous().to(dev)  # (.., 22) @ D = sums over ancestors-or-self
+        p = torch.eye(nj, dtype=dt)
+        for j in range(1, nj):
+            p[j, parents[j]] = -1.0
+        self.rel_matrix = p.contiguous().to(dev)
+        self.rel_matrix_t = p.t().contiguous().to(dev)
+        # pointer doubling for the chain products; slot nj is the identity
+        slot = [p_ if p_ >= 0 else nj for p_ in parents] + [nj]
+        self.parent_slot = torch.tensor(slot[:nj], dtype=torch.long, device=dev)
+        depth = [0] * nj
+        for j in range(1, nj):
+            depth[j] = depth[parents[j]] + 1
+        self.jump_index = []
+        anc_of = list(slot)
+        span = 1
+        while span < max(depth) + 1:
+            self.jump_index.append(torch.tensor(anc_of, dtype=torch.long, device=dev))
+            anc_of = [anc_of[a] for a in anc_of]
+            span *= 2
+        self.first_sensor = torch.zeros(m, 1, dtype=dt, device=dev)
+        self.first_sensor[0] = 1.0
+        self.joint_shapedirs_t = self.joint_shapedirs.t().contiguous()
+        self.shapedirs_t = self.shapedirs.t().contiguous()
+        self.num_vertices = len(ids)
+        self.num_sensors = m
+        self.use_positions = bool(estimator.cfg.use_positions)
+        self.use_orientations = bool(estimator.cfg.use_orientations)
+        self.set_offsets(offset_t, offset_r)
+
+    def set_offsets(self, offset_t: torch.Tensor | None, offset_r: torch.Tensor | None) -> None:
+        """Use the subject's offsets ``(12, 3)`` / ``(12, 3, 3)`` (S_ORDER); None = zero / identity."""
+        idx = torch.tensor(self.active, dtype=torch.long)
+        t = torch.zeros(12, 3, dtype=torch.float64) if offset_t is None else torch.as_tensor(offset_t).double().cpu()
+        r = (torch.eye(3, dtype=torch.float64).expand(12, 3, 3) if offset_r is None
+             else torch.as_tensor(offset_r).double().cpu())
+        if t.shape != (12, 3) or r.shape != (12, 3, 3):
+            raise InputError(f"offsets must be (12, 3) and (12, 3, 3) in S_ORDER, got {tuple(t.shape)} and "
+                             f"{tuple(r.shape)}")
+        if not (bool(torch.isfinite(t).all()) and bool(torch.isfinite(r).all())):
+            raise InputError("offsets contain NaN or inf")
+        t = t[idx].to(self.dtype).to(self.device).contiguous()
+        r = r[idx].to(self.dtype).to(self.device).contiguous()
+        if hasattr(self, "offset_t"):  # in place: a compiled caller keeps its graph (same tensors)
+            with torch.no_grad():
+                self.offset_t.copy_(t)
+                self.offset_r.copy_(r)
+                self.offset_r_t.copy_(r.transpose(-1, -2))
+            return
+        self.offset_t, self.offset_r = t, r
+        self.offset_r_t = r.transpose(-1, -2).contiguous()
+
+    # -----------------------------------------------------------------------------------------
+    def forward_kinematics(self, rloc: torch.Tensor, jr: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Global rotations ``(B, 22, 3, 3)`` and posed joints ``(B, 22, 3)`` (root at J0, trans = 0).
+
+        Same result as :func:`~empose_core.bodymodel.skinning.forward_kinematics` (to float rounding),
+        with fewer, larger operations: the chain products by pointer doubling (each round composes
+        every joint with its 2^r-th ancestor; 3 rounds for the 8-joint spine-to-wrist path) and
+        ``X_j = sum over ancestors-or-self a of G_parent(a) (J_a - J_parent(a))`` as one matmul.
+        """
+        b = rloc.shape[0]
+        eye = torch.eye(3, dtype=rloc.dtype, device=rloc.device).expand(b, 1, 3, 3)
+        g = torch.cat([rloc, eye], 1)  # slot 22 = identity (the root's "parent")
+        for idx in self.jump_index:
+            g = _mm33(g.index_select(1, idx), g)
+        g = g[:, :NUM_BODY_JOINTS]
+        gp = torch.cat([g, eye], 1).index_select(1, self.parent_slot)  # G of each joint's parent
+        rel = _mix(jr, self.rel_matrix_t)  # J_j - J_parent(j); J_0 for the root
+        w = _mv3(gp, rel)
+        x = _mix(w, self.subtree)  # sum over ancestors-or-self
+        return g, x, gp, rel
+
+    def render(self, theta: torch.Tensor, beta: torch.Tensor, positions: torch.Tensor | None = None,
+               rotations: torch.Tensor | None = None, mask: torch.Tensor | None = None,
+               grad: bool = False) -> RenderResult:
+        """Render ``theta (B, 66)``, ``beta (B, 10)``; with measurements (``positions (B, M, 3)``,
+        ``rotations (B, M, 3, 3)``, ``mask (B, M)``, normalised, zero where masked) also the residuals
+        and, with ``grad``, the reconstruction-loss gradients (summed over valid sensors per row)."""
+        b = theta.shape[0]
+        nj = NUM_BODY_JOINTS
+        aa = theta.reshape(b, nj, 3)
+        rloc = axis_angle_to_matrix(aa)
+        jr = self.joint_template + (beta @ self.joint_shapedirs).view(b, nj, 3)
+        g, x, gp, _ = self.forward_kinematics(rloc, jr)
+        vrest = self.v_template + (beta @ self.shapedirs).view(b, -1, 3)
+        if self.posedirs is not None:
+            eye = torch.eye(3, dtype=theta.dtype, device=theta.device)
+            vrest = vrest + ((rloc[:, 1:] - eye).reshape(b, -1) @ self.posedirs).view(b, -1, 3)
+        tj = x - _mv3(g, jr)
+        gt12 = torch.cat([g, tj[..., None]], -1).view(b, nj, 12)
+        blend = (gt12.transpose(1, 2).reshape(b * 12, nj) @ self.weights_t).view(b, 12, -1)  # (B, 12, n)
+        blend = blend.view(b, 3, 4, -1)
+        v = ((blend[:, :, :3] * vrest.transpose(1, 2)[:, None]).sum(2) + blend[:, :, 3]).transpose(1, 2)  # (B, n, 3)
+        # sensor frames at the sites (empose_core.sensors.frames)
+        m, k = self.num_sensors, self.num_ring
+        q = v.index_select(1, self.site)
+        hv = v.index_select(1, self.aux)
+        corners = v.index_select(1, self.ring_flat).view(b, m, k, 3, 3)
+        ca, cb, cc = corners.unbind(-2)
+        e1, e2 = cb - ca, cc - ca
+        normal = _cross(e1, e2).sum(-2)
+        z, z_inv = _normalise(normal)
+        ur = hv - q
+        u, u_inv = _normalise(ur)
+        yr = _cross(z, u)
+        y, y_inv = _normalise(yr)
+        xa = _cross(y, z)
+        frame = torch.stack([xa, y, z], dim=-1)
+        p_abs = q + _mv3(frame, self.offset_t)
+        r_hat = _mm33(frame, self.offset_r)
+        ref = p_abs[:, 0]
+        p_hat = p_abs - ref[:, None]
+        out = RenderResult(p_hat, r_hat, x, g, ref, jr[:, 0])
+        if positions is None:
+            return out
+        mk = mask.to(theta.dtype)
+        dp = p_hat - positions
+        ep = ((dp * dp).sum(-1) + _LOSS_EPS).sqrt()
+        dr = r_hat - rotations
+        er = ((dr * dr).sum((-1, -2)) + _LOSS_EPS).sqrt()
+        out.pos_residual, out.rot_residual = ep, er
+        if not grad:
+            return out
+        # ---- backward: loss -> deploy-relative positions -> offsets -> frames -------------------
+        if self.use_orientations:
+            g_frame = _mm33((mk / er)[..., None, None] * dr, self.offset_r_t)
+        else:
+            g_frame = torch.zeros_like(r_hat)
+        if self.use_positions:
+            gp_rel = (mk / ep)[..., None] * dp
+            gp_abs = gp_rel - self.first_sensor * gp_rel.sum(1, keepdim=True)
+            g_frame = g_frame + gp_abs[..., :, None] * self.offset_t[:, None, :]
+        else:
+            gp_abs = torch.zeros_like(p_hat)
+        gx, gy, gz = g_frame.unbind(-1)
+        gy = gy + _cross(z, gx)
+        gz = gz + _cross(gx, y)
+        gyr = _normalise_backward(y, y_inv, gy)
+        gz = gz + _cross(u, gyr)
+        gur = _normalise_backward(u, u_inv, _cross(gyr, z))
+        gn = _normalise_backward(z, z_inv, gz)[:, :, None].expand_as(e1)
+        ge1 = _cross(e2, gn)
+        ge2 = _cross(gn, e1)
+        g_corners = torch.stack([-(ge1 + ge2), ge1, ge2], dim=-2).view(b, m * k * 3, 3)
+        src = torch.cat([gp_abs - gur, gur, g_corners], 1)
+        gv_t = (src.transpose(1, 2).reshape(b * 3, -1) @ self.scatter_t).view(b, 3, -1)  # (B, 3, n) = dL/dv^T
+        # ---- skinning --------------------------------------------------------------------------
+        v1_t = torch.cat([vrest, torch.ones_like(vrest[..., :1])], -1).transpose(1, 2)  # (B, 4, n)
+        g_blend = (gv_t[:, :, None, :] * v1_t[:, None, :, :]).reshape(b, 12, -1)
+        g_gt = (g_blend.view(b * 12, -1) @ self.weights).view(b, 12, nj)  # (B, 12, 22)
+        g_gt = g_gt.transpose(1, 2).reshape(b, nj, 3, 4)
+        g_vrest = (blend[:, :, :3] * gv_t[:, :, None]).sum(1).transpose(1, 2)  # A3^T dL/dv, (B, n, 3)
+        gt = g_gt[..., 3]
+        gg = g_gt[..., :3] - gt[..., :, None] * jr[..., None, :]
+        gjr = -_mtv3(g, gt)
+        # ---- kinematic chain (torques) ----------------------------------------------------------
+        mm = _mm33(gg, g.transpose(-1, -2))
+        tau = torch.stack([mm[..., 2, 1] - mm[..., 1, 2], mm[..., 0, 2] - mm[..., 2, 0],
+                           mm[..., 1, 0] - mm[..., 0, 1]], dim=-1)
+        per_joint = torch.cat([tau + _cross(x, gt), gt], -1)  # (B, 22, 6)
+        sums = _mix(per_joint, self.subtree_t)  # sums over each subtree
+        s_a, s_f = sums[..., :3], sums[..., 3:]
+        g_local = _mtv3(g, s_a - _cross(x, s_f))
+        if self.posedirs is not None:
+            g_local = g_local + self._posedirs_grad(rloc, g_vrest)
+        phi2 = (aa * aa).sum(-1, keepdim=True)
+        small = phi2 < 1e-6
+        phi = torch.where(small, torch.ones_like(phi2), phi2).sqrt()
+        ca_ = torch.where(small, 0.5 - phi2 / 24.0, (1.0 - torch.cos(phi)) / (phi * phi))
+        cb_ = torch.where(small, 1.0 / 6.0 - phi2 / 120.0, (phi - torch.sin(phi)) / (phi * phi * phi))
+        t1 = _cross(aa, g_local)
+        g_theta = g_local + ca_ * t1 + cb_ * _cross(aa, t1)
+        # ---- shape -------------------------------------------------------------------------------
+        g_rel = _mtv3(gp, s_f)
+        gjr = gjr + _mix(g_rel, self.rel_matrix)
+        g_beta = gjr.reshape(b, -1) @ self.joint_shapedirs_t + g_vrest.reshape(b, -1) @ self.shapedirs_t
+        out.grad_theta = g_theta.reshape(b, POSE_DIM)
+        out.grad_beta = g_beta
+        return out
+
+    def _posedirs_grad(self, rloc: torch.Tensor, g_vrest: torch.Tensor) -> torch.Tensor:
+        """Local-rotation gradient of the pose correctives ``(R_j - I) . P`` (body models with posedirs)."""
+        b = rloc.shape[0]
+        g_feat = (g_vrest.reshape(b, -1) @ self.posedirs.t()).view(b, NUM_BODY_JOINTS - 1, 3, 3)  # dL/dR_j
+        # right perturbation dR = R [d]: dL/dd = vee(R^T gR - gR^T R)
+        mm = _mm33(rloc[:, 1:].transpose(-1, -2), g_feat)
+        tau = torch.stack([mm[..., 2, 1] - mm[..., 1, 2], mm[..., 0, 2] - mm[..., 2, 0],
+                           mm[..., 1, 0] - mm[..., 0, 1]], dim=-1)
+        return torch.cat([torch.zeros_like(tau[:, :1]), tau], 1)
+
+
+# ------------------------------------------------------------------------------------------------
+# fused networks
+
+
+def _fold_linear_bn(layers: list[nn.Module]) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]]:
+    """(W (out, in), b (out,), prelu slope or None) per Linear of a Sequential, BN folded (eval)."""
+    out = []
+    i = 0
+    while i < len(layers):
+        lin = layers[i]
+        if not isinstance(lin, nn.Linear):
+            raise InputError(f"unexpected layer {type(lin).__name__} in an MLP")
+        w = lin.weight.detach().double()
+        b = lin.bias.detach().double() if lin.bias is not None else torch.zeros(w.shape[0], dtype=torch.float64)
+        i += 1
+        slope = None
+        if i < len(layers) and isinstance(layers[i], nn.BatchNorm1d):
+            bn = layers[i]
+            s = bn.weight.detach().double() / (bn.running_var.detach().double() + bn.eps).sqrt()
+            w = w * s[:, None]
+            b = (b - bn.running_mean.detach().double()) * s + bn.bias.detach().double()
+            i += 1
+        if i < len(layers) and isinstance(layers[i], nn.PReLU):
+            pr = layers[i]
+            if pr.weight.numel() != 1:
+                raise InputError("the fused MLP expects PReLU layers with one shared slope")
+            slope = pr.weight.detach().double().reshape(())
+            i += 1
+        while i < len(layers) and isinstance(layers[i], (nn.Dropout, nn.Identity)):
+            i += 1
+        out.append((w, b, slope))
+    return out
+
+
+class FusedMLPPair:
+    """Two :class:`~empose_core.models.layers.MLP` s with the same input and hidden sizes, evaluated
+    together (eval semantics); ``__call__(z (B, D)) -> (out_a (B, A), out_b (B, B'))``."""
+
+    def __init__(self, mlp_a: nn.Module, mlp_b: nn.Module, dtype: torch.dtype, device):
+        la, lb = _fold_linear_bn(list(mlp_a.net)), _fold_linear_bn(list(mlp_b.net))
+        if len(la) != len(lb) or len(la) < 2 or any(a[0].shape != b[0].shape for a, b in zip(la[:-1], lb[:-1])):
+            raise InputError("FusedMLPPair: the two MLPs must have the same depth and hidden sizes")
+        f = dict(dtype=dtype, device=device)
+        self.hidden = la[0][0].shape[0]
+        self.out_a, self.out_b = la[-1][0].shape[0], lb[-1][0].shape[0]
+        self.w0 = torch.cat([la[0][0], lb[0][0]], 0).t().contiguous().to(**f)  # (D, 2H)
+        self.b0 = torch.cat([la[0][1], lb[0][1]]).to(**f)
+        self.slope0 = torch.cat([la[0][2].expand(self.hidden), lb[0][2].expand(self.hidden)]).to(**f)
+        self.hidden_layers = []
+        for (wa, ba, sa), (wb, bb, sb) in zip(la[1:-1], lb[1:-1]):
+            self.hidden_layers.append((torch.stack([wa.t(), wb.t()]).contiguous().to(**f),  # (2, H, H)
+                                       torch.stack([ba, bb])[:, None].to(**f),  # (2, 1, H)
+                                       torch.stack([sa, sb]).reshape(2, 1, 1).to(**f)))
+        omax = max(self.out_a, self.out_b)
+        wl = torch.zeros(2, self.hidden, omax, dtype=torch.float64)
+        bl = torch.zeros(2, 1, omax, dtype=torch.float64)
+        wl[0, :, :self.out_a] = la[-1][0].t()
+        wl[1, :, :self.out_b] = lb[-1][0].t()
+        bl[0, 0, :self.out_a] = la[-1][1]
+        bl[1, 0, :self.out_b] = lb[-1][1]
+        self.w_last, self.b_last = wl.to(**f), bl.to(**f)
+
+    def __call__(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        b = z.shape[0]
+        h = torch.nn.functional.prelu(torch.addmm(self.b0, z, self.w0), self.slope0)
+        h = h.view(b, 2, self.hidden).transpose(0, 1)
+        for w, bias, slope in self.hidden_layers:
+            h = torch.baddbmm(bias, h, w)
+            h = torch.where(h > 0, h, h * slope)
+        o = torch.baddbmm(self.b_last, h, self.w_last)
+        return o[0, :, :self.out_a], o[1, :, :self.out_b]
+
+
+class LeanLSTM:
+    """``nn.LSTM`` (batch_first, unidirectional) stepped one frame at a time by hand, or run over a
+    chunk by the module itself. State: ``(h, c)`` each ``(layers, B, H)``, as ``nn.LSTM``."""
+
+    def __init__(self, lstm: nn.LSTM, dtype: torch.dtype, device):
+        if lstm.bidirectional or not lstm.batch_first or lstm.proj_size:
+            raise InputError("LeanLSTM: needs a unidirectional batch_first LSTM without projections")
+        self.module = lstm
+        self.layers = lstm.num_layers
+        hdim = self.hidden = lstm.hidden_size
+        perm = torch.cat([torch.arange(0, 2 * hdim), torch.arange(3 * hdim, 4 * hdim), torch.arange(2 * hdim, 3 * hdim)])
+        self.w_ih, self.w_hh, self.bias = [], [], []
+        f = dict(dtype=dtype, device=device)
+        for layer in range(self.layers):
+            wi = getattr(lstm, f"weight_ih_l{layer}").detach()[perm]
+            wh = getattr(lstm, f"weight_hh_l{layer}").detach()[perm]
+            b = torch.zeros(4 * hdim, dtype=wi.dtype)
+            if lstm.bias:
+                b = (getattr(lstm, f"bias_ih_l{layer}").detach() + getattr(lstm, f"bias_hh_l{layer}").detach())[perm]
+            self.w_ih.append(wi.t().contiguous().to(**f))
+            self.w_hh.append(wh.t().contiguous().to(**f))
+            self.bias.append(b.to(**f))
+
+    def zero_state(self, b: int, dtype: torch.dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
+        z = torch.zeros(self.layers, b, self.hidden, dtype=dtype, device=device)
+        return z, z.clone()
+
+    def step(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None):
+        """One frame: ``x (B, D)`` -> ``h (B, H)`` of the last layer, new state."""
+        if state is None:
+            state = self.zero_state(x.shape[0], x.dtype, x.device)
+        h0, c0 = state
+        hs, cs = [], []
+        hdim = self.hidden
+        inp = x
+        for layer in range(self.layers):
+            gates = torch.addmm(self.bias[layer], inp, self.w_ih[layer])
+            gates = torch.addmm(gates, h0[layer], self.w_hh[layer])
+            sig = torch.sigmoid(gates[:, :3 * hdim])
+            gg = torch.tanh(gates[:, 3 * hdim:])
+            c = torch.addcmul(sig[:, hdim:2 * hdim] * c0[layer], sig[:, :hdim], gg)
+            h = sig[:, 2 * hdim:] * torch.tanh(c)
+            hs.append(h)
+            cs.append(c)
+            inp = h
+        return inp, (torch.stack(hs), torch.stack(cs))
+
+    def sequence(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None):
+        """A chunk of one stream: ``x (T, D)`` -> ``h (T, H)``, new state (``nn.LSTM``)."""
+        h, state = self.module(x[None], state)
+        return h[0], state
+
+
+class LeanModel:
+    """Inference of an :class:`~empose_core.models.estimator.Estimator` (LGD RNN, LGD, or a causal
+    baseline) on ``B`` rows at once, without autograd (module docstring).
+
+    Args:
+        estimator: the estimator (its network is read, not modified; eval semantics).
+        offset_t, offset_r: the subject's offsets, ``(12, 3)`` / ``(12, 3, 3)`` (S_ORDER) or None.
+    """
+
+    def __init__(self, estimator, offset_t: torch.Tensor | None = None, offset_r: torch.Tensor | None = None):
+        cfg = estimator.cfg
+        if cfg.normalisation != "deploy":
+            raise InputError(f"model normalisation {cfg.normalisation!r}: streaming needs a model trained with "
+                             "'deploy' normalisation (the 'paper' normalisation uses ground truth)")
+        if cfg.kind == "birnn" and not cfg.causal:
+            raise InputError("a bidirectional BiRNN needs future frames; it cannot run live (train it with "
+                             "model.causal: true)")
+        net = estimator.net
+        ref = next(net.parameters())
+        self.dtype, self.device = ref.dtype, ref.device
+        self.cfg = cfg
+        self.kind = cfg.kind
+        self.estimator = estimator
+        self.renderer = LeanRenderer(estimator, offset_t, offset_r)
+        self.num_sensors = self.renderer.num_sensors
+        f = dict(dtype=self.dtype, device=self.device)
+        self.lstm = None
+        self.init_mlps = None
+        self.iter_mlps = None
+        if cfg.is_lgd:
+            lc = net.cfg
+            self.num_iterations = lc.num_iterations
+            self.step_size = float(lc.step_size)
+            self.use_gradient = bool(lc.use_gradient)
+            if lc.use_rnn:
+                self.lstm = LeanLSTM(net.rnn, **f)
+                w = torch.cat([net.pose_init.weight.detach(), net.shape_init.weight.detach()], 0)
+                b = torch.cat([net.pose_init.bias.detach(), net.shape_init.bias.detach()], 0)
+                self.init_w, self.init_b = w.t().contiguous().to(**f), b.to(**f)
+            else:
+                self.init_mlps = FusedMLPPair(net.pose_init, net.shape_init, **f)
+            self.iter_mlps = FusedMLPPair(net.pose_iter, net.shape_iter, **f)
+        else:
+            self.num_iterations = 0
+
+    @property
+    def recurrent(self) -> bool:
+        return self.lstm is not None or self.kind == "birnn"
+
+    def set_offsets(self, offset_t, offset_r) -> None:
+        self.renderer.set_offsets(offset_t, offset_r)
+
+    def features(self, positions: torch.Tensor, rotations: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """``(B, M, 3)``, ``(B, M, 3, 3)``, ``(B, M)`` -> ``(B, D)`` (zero-filled inputs expected)."""
+        c = self.cfg
+        return build_features(positions, rotations, mask, c.use_positions, c.use_orientations, c.use_mask)
+
+    def initial(self, x: torch.Tensor, state, sequence: bool = False):
+        """Omega^0 of ``B`` rows: ``x (B, D)``; ``sequence=True`` treats the rows as consecutive frames
+        of one stream (batched LSTM); returns theta0 ``(B, 66)``, beta0 ``(B, 10)``, state."""
+        if self.lstm is not None:
+            h, state = self.lstm.sequence(x, state) if sequence else self.lstm.step(x, state)
+            o = torch.addmm(self.init_b, h, self.init_w)
+            return o[:, :POSE_DIM], o[:, POSE_DIM:], state
+        if self.init_mlps is not None:
+            th, be = self.init_mlps(x)
+            return th, be, None
+        # causal baselines: their modules directly, the shape head per frame (no window average)
+        net = self.estimator.net
+        if self.kind == "birnn":
+            h, state = net.rnn(x[None] if sequence else x[:, None], state)
+            h = h[0] if sequence else h[:, 0]
+        else:
+            h = net.blocks(net.inp(x))
+        return net.pose(h), net.shape.mlp(h), state
+
+    def frame_core(self, pos: torch.Tensor, rot: torch.Tensor, mask: torch.Tensor, h: torch.Tensor | None,
+                   c: torch.Tensor | None, fixed: torch.Tensor, mean_beta: torch.Tensor, mean_beta0: torch.Tensor,
+                   deviation: torch.Tensor, rate: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """One frame of one stream as a pure tensor function (``torch.compile``-able: no Python state).
+
+        Args:
+            pos ``(1, M, 3)``, rot ``(1, M, 3, 3)``, mask ``(1, M)``: normalised, zero-filled inputs.
+            h, c: LSTM state ``(L, 1, H)`` (None for non-recurrent models).
+            fixed: ``(1, 1)`` bool, hold the shape at ``mean_beta + deviation'`` with
+                ``deviation' = deviation + rate (beta0 - mean_beta0 - deviation)`` (EMA; ``rate`` = 0
+                for 'freeze'); False = free shape (warm-up).
+        Returns:
+            theta, beta, beta0, deviation', the final render's positions, rotations, joints,
+            joint_rotations, reference, rest_pelvis, pos_residual, rot_residual, h, c.
+        """
+        x = self.features(pos, rot, mask)
+        theta, beta0, state = self.initial(x, None if h is None else (h, c))
+        dev = deviation + rate * (beta0 - mean_beta0 - deviation)
+        beta = torch.where(fixed, mean_beta + dev, beta0)
+        keep = (~fixed).to(beta.dtype)
+        r = self.renderer
+        for _ in range(self.num_iterations):
+            z = [x, theta, beta]
+            if self.use_gradient:
+                res = r.render(theta, beta, pos, rot, mask, grad=True)
+                z += [res.grad_theta, res.grad_beta]
+            d_theta, d_beta = self.iter_mlps(torch.cat(z, -1))
+            theta = theta + self.step_size * d_theta
+            beta = beta + self.step_size * d_beta * keep
+        fin = r.render(theta, beta, pos, rot, mask)
+        h, c = (None, None) if state is None else state
+        return (theta, beta, beta0, dev, fin.positions, fin.rotations, fin.joints, fin.joint_rotations, fin.reference,
+                fin.rest_pelvis, fin.pos_residual, fin.rot_residual, h, c)
+
+    def refine(self, x: torch.Tensor, positions: torch.Tensor, rotations: torch.Tensor, mask: torch.Tensor,
+               theta: torch.Tensor, beta: torch.Tensor, fixed_beta: torch.Tensor | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor, RenderResult]:
+        """The N LGD steps from (theta, beta) and the final render (with residuals).
+
+        ``fixed_beta`` ``(B, 10)``: hold the shape at this value (the steps still see its gradient,
+        their shape update is dropped). Returns theta ``(B, 66)``, beta ``(B, 10)``, the final render."""
+        if fixed_beta is not None:
+            beta = fixed_beta
+        r = self.renderer
+        alpha = self.step_size if self.iter_mlps is not None else 0.0
+        for _ in range(self.num_iterations):
+            z = [x, theta, beta]
+            if self.use_gradient:
+                res = r.render(theta, beta, positions, rotations, mask, grad=True)
+                z += [res.grad_theta, res.grad_beta]
+            d_theta, d_beta = self.iter_mlps(torch.cat(z, -1))
+            theta = theta + alpha * d_theta
+            if fixed_beta is None:
+                beta = beta + alpha * d_beta
+        final = r.render(theta, beta, positions, rotations, mask, grad=False)
+        return theta, beta, final

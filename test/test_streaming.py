@@ -13,7 +13,7 @@ import torch
 
 from empose_core.bodymodel import BodyModel, default_body_model, load_body_model_file
 from empose_core.errors import InputError
-from empose_core.models import ModelConfig, build_estimator
+from empose_core.models import ModelConfig, build_estimator, shipped_checkpoints
 from empose_core.models.lgd import reconstruction_loss
 from empose_core.rotations import (axis_angle_to_matrix, geodesic_angle, matrix_to_axis_angle,
                                    matrix_to_quaternion)
@@ -448,6 +448,21 @@ def test_world_root_and_translation_are_recovered_exactly():
     torch.testing.assert_close(out["joints"], gt.joints[:, :22], atol=1e-5, rtol=0)
     torch.testing.assert_close(out["joint_orientations"], gt.joint_rotations[:, :22], atol=1e-5, rtol=0)
     assert float(out["confidence"].min()) > 0.99
+
+
+@pytest.mark.skipif("lgd_rnn_12" not in shipped_checkpoints(), reason="no shipped lgd_rnn_12 checkpoint")
+def test_shipped_model_recovers_the_world_pelvis_trajectory():
+    bm = default_body_model(10)
+    pose, trans, betas = motion(120, seed=12)
+    off = random_subject_offsets(5)
+    meas = recording(120, seed=12, offsets=off)
+    outs = stream(StreamingEstimator("lgd_rnn_12", calibration=off), frames_of(meas))
+    assert all(o.valid for o in outs)
+    pelvis = bm.rest_joints(betas[None])[0, 0] + trans
+    err = (stacked(outs, "joints")[:, 0] - pelvis).norm(dim=-1)
+    assert float(err.mean()) < 0.15  # loose: a pilot checkpoint on synthetic motion (measured ~0.065 m)
+    torch.testing.assert_close(stacked(outs, "joints")[:, 0], stacked(outs, "trans") + bm.rest_joints(
+        stacked(outs, "betas"))[:, 0], atol=1e-5, rtol=0)  # pelvis = J0(betas) + trans
 
 
 def test_fallback_hook_takes_over_while_sensors_are_missing():

@@ -245,10 +245,11 @@ def bench_reference_stream(estimator, meas, frames: int, threads: int) -> dict[s
 
 
 def default_models() -> list[str]:
-    """The shipped checkpoints when there are any, else the configs of :data:`DEFAULT_MODELS`."""
+    """:data:`DEFAULT_MODELS` (each a shipped checkpoint of that name if there is one, else its config)
+    followed by any other shipped checkpoints."""
     from empose_core.models import shipped_checkpoints
 
-    return shipped_checkpoints() or list(DEFAULT_MODELS)
+    return list(DEFAULT_MODELS) + [m for m in shipped_checkpoints() if m not in DEFAULT_MODELS]
 
 
 def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, offline_frames: int = 10000,

@@ -388,8 +388,7 @@ def test_measurements_for_sequences(smplh_data):
 def test_default_model_sites():
     from empose_core.bodymodel import DEFAULT_BODY_MODEL_PATH, load_default_body_model_data
 
-    if not DEFAULT_BODY_MODEL_PATH.is_file():
-        pytest.skip("the default body model file is not generated yet")
+    assert DEFAULT_BODY_MODEL_PATH.is_file(), "the shipped default body model is missing"
     data = load_default_body_model_data()
     t = site_table(data, "12")
     assert t.source == "default", "the shipped default's sha256 is not the one the site table was made for"
@@ -405,8 +404,7 @@ def test_default_model_sites():
 def test_default_model_virtual_sensors_face_outwards():
     from empose_core.bodymodel import DEFAULT_BODY_MODEL_PATH, default_body_model
 
-    if not DEFAULT_BODY_MODEL_PATH.is_file():
-        pytest.skip("the default body model file is not generated yet")
+    assert DEFAULT_BODY_MODEL_PATH.is_file(), "the shipped default body model is missing"
     bm = default_body_model(num_betas=10, dtype=D)
     vs = VirtualSensors(bm, "12")
     rest = torch.zeros(1, 22, 3, dtype=D)

@@ -250,7 +250,7 @@ class NoiseModel:
         return _finish(out, out.positions, out.rotations, out.mask)
 
     def _apply(self, meas: SensorMeasurements, gen: torch.Generator, fps: float) -> SensorMeasurements:
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} must implement _apply (abstract base class)")
 
 
 # ----------------------------------------------------------------------------------------------

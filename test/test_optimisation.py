@@ -201,7 +201,7 @@ def test_batch_mode_and_per_frame_shape_reduce_the_loss(synth, prior, window):
 def test_usable_where_an_estimator_is(synth, prior):
     model = _model(synth, prior)
     assert model.cfg.kind == "optimisation" and not model.cfg.is_lgd and model.num_parameters == 0
-    assert next(model.parameters()).device == torch.device("cpu")
+    assert model.body_model.device == torch.device("cpu")  # what the evaluation protocol uses
     assert model.active == (0, 1, 2, 6, 7, 11)
     assert model.summary()["parameters"] == 0
     with pytest.raises(InputError, match="positions"):

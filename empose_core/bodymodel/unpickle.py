@@ -39,10 +39,9 @@ except ImportError:  # pragma: no cover - numpy 1.x
     from numpy.core import numeric as _numeric  # type: ignore[no-redef]
 
 
-class ChumpyStandIn:
-    """Stands in for a pickled chumpy object; keeps its pickled state (a dict) and class name."""
+class _StateStandIn:
+    """Base of the stand-ins: constructed with any arguments, keeps only the pickled state."""
 
-    chumpy_class = "chumpy.ch.Ch"
     state: Any = None
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -50,6 +49,12 @@ class ChumpyStandIn:
 
     def __setstate__(self, state: Any) -> None:
         self.state = state
+
+
+class ChumpyStandIn(_StateStandIn):
+    """Stands in for a pickled chumpy object; keeps its pickled state (a dict) and class name."""
+
+    chumpy_class = "chumpy.ch.Ch"
 
     def to_array(self, where: str) -> np.ndarray:
         """The ndarray this chumpy object holds; ``where`` names it in error messages."""
@@ -68,17 +73,10 @@ class ChumpyStandIn:
             "without chumpy (no 'x' array in its state); convert the file to .npz with plain arrays")
 
 
-class SparseStandIn:
+class SparseStandIn(_StateStandIn):
     """Stands in for a pickled ``scipy.sparse`` CSC/CSR matrix; becomes a dense ndarray."""
 
     sparse_format = "csc"
-    state: Any = None
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        self.state = None
-
-    def __setstate__(self, state: Any) -> None:
-        self.state = state
 
     def to_array(self, where: str) -> np.ndarray:
         """The matrix as a dense float64 ndarray (duplicate entries are summed, like scipy)."""

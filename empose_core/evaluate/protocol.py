@@ -401,7 +401,7 @@ def predict(estimator, seqs: Sequence[PreparedSequence], chunk: int = DEFAULT_CH
     cfg = estimator.cfg
     chunked = is_chunked(cfg, protocol)
     estimator.eval()
-    device = next(estimator.parameters()).device
+    device = estimator.body_model.device  # every model kind renders with its body model
     results: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * len(seqs)
     parts: list[tuple[list[torch.Tensor], list[torch.Tensor]]] = [([], []) for _ in seqs]
 

@@ -117,7 +117,7 @@ class OptimisationBaseline(nn.Module):
         body_model: a ``BodyModel`` (10 betas) to render with; default ``cfg.body_model`` in float32.
         prior: a :class:`PosePrior`; default ``load_pose_prior(cfg.prior)``.
 
-    It has no trainable parameters (``state_dict`` holds the prior's buffers and an empty placeholder).
+    It has no trainable parameters (``state_dict`` holds only the prior's buffers).
     :meth:`forward` = :meth:`fit`, with the batch layout and outputs of ``Estimator.forward``.
     """
 
@@ -136,8 +136,6 @@ class OptimisationBaseline(nn.Module):
         self.renderer = SensorRenderer(body_model, cfg.sensors, cfg.normalisation)
         self.active = tuple(get_sensor_set(cfg.sensors).indices)
         self.prior = prior if prior is not None else load_pose_prior(cfg.prior)
-        # empty placeholder: callers find the device with next(model.parameters()); counts 0 parameters
-        self.placeholder = nn.Parameter(torch.zeros(0), requires_grad=False)
         self.eval()
 
     @property

@@ -435,7 +435,7 @@ def test_profile_none_and_paper_are_identity():
         assert torch.equal(out.positions, meas.positions)
         assert torch.equal(out.rotations, meas.rotations)
         assert torch.equal(out.mask, meas.mask)
-    assert set(noise_profile_names()) == {"none", "paper", "default", "realistic_dropouts", "harsh"}
+    assert set(noise_profile_names()) == {"none", "paper", "default", "realistic_dropouts", "harsh", "joint_mapper"}
 
 
 def test_realistic_dropouts_extends_default():
@@ -458,7 +458,7 @@ def test_make_noise_forms():
     assert isinstance(make_noise("default"), NoiseModel)
 
 
-@pytest.mark.parametrize("name", ["none", "paper", "default", "realistic_dropouts", "harsh"])
+@pytest.mark.parametrize("name", ["none", "paper", "default", "realistic_dropouts", "harsh", "joint_mapper"])
 def test_to_spec_round_trip(name):
     model = noise_profile(name)
     spec = to_spec(model)

@@ -1,4 +1,5 @@
-"""``empose model info``: parameter count and architecture summary of a config or a checkpoint."""
+"""``empose model info|export|combine``: inspect a config or checkpoint, export it for shipping, or combine
+the two stages of the two-stage denoiser into one checkpoint."""
 from __future__ import annotations
 
 import argparse
@@ -11,6 +12,8 @@ examples:
   empose model info --config paper_lgd_rnn_6      # the reference: 5,721,250 trainable parameters
   empose model info --checkpoint runs/lgd6/checkpoints/best --json
   empose model export --checkpoint runs/lgd6/checkpoints/best --out empose_core/assets/models/lgd_rnn_6 --float16
+  empose model combine --mapper runs/map12/checkpoints/best --ik runs/ik12/checkpoints/best \
+                       --out empose_core/assets/models/two_stage_12 --float16
 """
 
 
@@ -35,6 +38,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     exp.add_argument("--out", required=True, metavar="DIR", help="the new checkpoint directory")
     exp.add_argument("--float16", action="store_true", help="store the weights as float16 (about half the size)")
     exp.set_defaults(func=run_export)
+    comb = sub.add_parser("combine", help="combine a joint mapper and an IK into one two-stage checkpoint",
+                          description="Combine the two independently trained stages of the two-stage denoiser "
+                          "(a joint_mapper and an lgd_ik checkpoint) into one 'two_stage' checkpoint that "
+                          "empose eval, the streaming estimator and the ROS nodes load by name or path.",
+                          epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    comb.add_argument("--mapper", required=True, metavar="DIR|NAME", help="the joint_mapper checkpoint")
+    comb.add_argument("--ik", required=True, metavar="DIR|NAME", help="the lgd_ik checkpoint")
+    comb.add_argument("--out", required=True, metavar="DIR", help="the new checkpoint directory")
+    comb.add_argument("--float16", action="store_true", help="store the weights as float16 (about half the size)")
+    comb.set_defaults(func=run_combine)
     p.set_defaults(func=lambda args: (p.print_help(), 0)[1])
 
 
@@ -95,4 +108,14 @@ def run_export(args: argparse.Namespace) -> int:
 
     path = export_checkpoint(args.checkpoint, args.out, dtype="float16" if args.float16 else "float32")
     print(f"wrote {path}")
+    return 0
+
+
+def run_combine(args: argparse.Namespace) -> int:
+    from empose_core.models.checkpoint import save_checkpoint
+    from empose_core.models.two_stage import combine_two_stage
+
+    est, training = combine_two_stage(args.mapper, args.ik)
+    path = save_checkpoint(args.out, est, training=training, dtype="float16" if args.float16 else "float32")
+    print(f"wrote {path} (two_stage, {est.cfg.sensors} sensors, {est.num_parameters:,} parameters)")
     return 0

@@ -16,6 +16,9 @@ mask               (B, W, 12) bool         sensor validity after noise and norma
 pose               (B, W, 66)              target axis-angle [root (normalised) | 21 body joints]
 betas              (B, 10)                 target shape
 joints             (B, W, 22, 3)           target joints: FK of ``pose`` with trans = 0 (m)
+joint_rotations    (B, W, 22, 3, 3)        target global joint orientations of that FK (normalised frame)
+ik_joints          (B, W, 22, 3)           only with ``ik_inputs``: ``joints`` + N(0, ik_noise_m^2) (IK training input)
+ik_rotations       (B, W, 22, 3, 3)        only with ``ik_inputs``: ``joint_rotations`` x exp(N(0, ik_noise_rad^2))
 pelvis             (B, W, 3)               target pelvis position in the normalised frame (m)
 offset_t           (B, 12, 3)              the subject's mean translational offsets (what the model is told)
 offset_r           (B, 12, 3, 3)           the subject's rotational offsets
@@ -65,6 +68,10 @@ class DataConfig:
     seed: int = 0
     num_workers: int = 1               # DataLoader worker processes (1 keeps a 2-core CPU busy)
     exclude_subjects: tuple[str, ...] = ()  # EM-POSE-format source: subjects never used (held out)
+    # two-stage IK training: noisy copies of the GT joints/orientations as inputs (ik_joints, ik_rotations)
+    ik_inputs: bool = False
+    ik_noise_m: float = 0.02           # joint position noise (std per coordinate, m)
+    ik_noise_rad: float = 0.1          # joint orientation noise (std of the axis-angle perturbation, rad)
 
     def __post_init__(self) -> None:
         if self.normalisation not in NORMALISATIONS:
@@ -297,14 +304,22 @@ class WindowSynthesizer:
             root_n, pelvis_n = deploy_normalise_targets(root, pelvis, frame)
             pose_t = torch.cat([matrix_to_axis_angle(root_n), poses[..., 3:]], dim=-1)
             frame_valid = frame.valid
-        joints = self.body_model.forward_joints(pose_t.reshape(b * w, 22, 3),
-                                                betas[:, None].expand(b, w, 10).reshape(b * w, 10)).joints
+        fk = self.body_model.forward_joints(pose_t.reshape(b * w, 22, 3),
+                                            betas[:, None].expand(b, w, 10).reshape(b * w, 10))
+        joints = fk.joints[:, :22].reshape(b, w, 22, 3).float()
+        joint_rot = fk.joint_rotations[:, :22].reshape(b, w, 22, 3, 3).float()
         self.pool.tick()
-        return {
+        out = {
             "positions": pos.float(), "rotations": rot.float(), "mask": mask,
-            "pose": pose_t.float(), "betas": betas, "joints": joints[:, :22].reshape(b, w, 22, 3).float(),
+            "pose": pose_t.float(), "betas": betas, "joints": joints, "joint_rotations": joint_rot,
             "pelvis": pelvis_n.float(), "offset_t": t_mean, "offset_r": r_off, "frame_valid": frame_valid,
         }
+        if cfg.ik_inputs:
+            from empose_core.models.two_stage import perturb_joints
+
+            out["ik_joints"], out["ik_rotations"] = perturb_joints(joints, joint_rot, cfg.ik_noise_m,
+                                                                   cfg.ik_noise_rad, self.gen)
+        return out
 
 
 class TrainingWindows(torch.utils.data.IterableDataset):

@@ -9,6 +9,9 @@ kind          network
 ``lgd``       LGD without RNN ("Ours no RNN"): per-frame MLP initial estimate + N LGD steps
 ``birnn``     bidirectional LSTM baseline (``causal: true`` makes it unidirectional for live use)
 ``resnet``    frame-wise residual MLP baseline
+``joint_mapper`` two-stage denoiser, stage one: LSTM sensors -> 22 joints + orientations
+``lgd_ik``    two-stage denoiser, stage two: LGD on the 22 joints (IK) -> pose and shape
+``two_stage`` both stages combined (``empose model combine``); ``stages`` holds their configs
 ============  ================================================================================
 
 Fields whose meaning depends on the kind:
@@ -19,6 +22,12 @@ Fields whose meaning depends on the kind:
   (its LSTM depth is ``rnn_layers``, its MLP depth ``num_blocks``).
 * ``input_dropout``: dropout on the inputs of an LSTM (``lgd_rnn``, ``birnn``).
 * ``mlp_dropout``: dropout inside the LGD MLPs; ``shape_dropout`` inside the baselines' shape head.
+* ``joint_mapper`` uses ``hidden`` (LSTM size per direction), ``num_layers``, ``bidirectional``,
+  ``causal`` (unidirectional, for live use; wins over ``bidirectional``) and ``input_dropout``;
+  ``lgd_ik`` uses the LGD fields ``hidden``, ``num_blocks``, ``num_iterations``, ``step_size``,
+  ``mlp_dropout``, ``batch_norm``, ``average_shape``, ``use_gradient`` (its inputs are always all
+  22 joints with position and orientation; ``use_*`` and ``sensors`` only matter for rendering the
+  sensors of the final estimate). ``two_stage`` takes both from ``stages: {mapper: {...}, ik: {...}}``.
 
 The defaults are the LGD RNN 6 settings of the supplement (Tab. 5) with this project's deploy
 choices (``normalisation='deploy'``, ``use_mask=True``). ``paper_*`` configs in
@@ -36,7 +45,9 @@ from torch import nn
 
 from empose_core.errors import InputError
 
-KINDS: tuple[str, ...] = ("lgd_rnn", "lgd", "birnn", "resnet")
+KINDS: tuple[str, ...] = ("lgd_rnn", "lgd", "birnn", "resnet", "joint_mapper", "lgd_ik", "two_stage")
+#: kinds that estimate body pose and shape from sensors (evaluation, streaming)
+POSE_KINDS: tuple[str, ...] = ("lgd_rnn", "lgd", "birnn", "resnet", "two_stage")
 NORMALISATIONS: tuple[str, ...] = ("deploy", "paper")
 OUTPUTS: tuple[str, ...] = ("axis_angle",)
 SENSOR_SETS: tuple[str, ...] = ("6", "12")
@@ -73,6 +84,8 @@ class ModelConfig:
     causal: bool = False
     shape_hidden: int = 256
     shape_dropout: float = 0.0
+    # two_stage: the configs of the two stages ({"mapper": {...}, "ik": {...}}, ModelConfig fields)
+    stages: dict | None = None
 
     def __post_init__(self) -> None:
         self.sensors = str(self.sensors)
@@ -94,6 +107,28 @@ class ModelConfig:
         for key in ("input_dropout", "mlp_dropout", "shape_dropout"):
             if not 0.0 <= getattr(self, key) < 1.0:
                 raise InputError(f"model.{key} must be in [0, 1), got {getattr(self, key)}")
+        if self.kind == "two_stage":
+            if not isinstance(self.stages, dict) or set(self.stages) != {"mapper", "ik"}:
+                raise InputError("model.stages of a two_stage model must be {mapper: {...}, ik: {...}} "
+                                 "(build it with: empose model combine --mapper RUN --ik RUN --out DIR)")
+            kinds = (self.mapper_config.kind, self.ik_config.kind)
+            if kinds != ("joint_mapper", "lgd_ik"):
+                raise InputError(f"model.stages: the mapper must be a joint_mapper and the ik an lgd_ik model, "
+                                 f"got {kinds[0]} and {kinds[1]}")
+
+    @property
+    def mapper_config(self) -> "ModelConfig":
+        """The joint-mapper stage of a ``two_stage`` model."""
+        from empose_core.config import from_dict
+
+        return from_dict(ModelConfig, dict(self.stages["mapper"]), prefix="model.stages.mapper.")
+
+    @property
+    def ik_config(self) -> "ModelConfig":
+        """The IK stage of a ``two_stage`` model."""
+        from empose_core.config import from_dict
+
+        return from_dict(ModelConfig, dict(self.stages["ik"]), prefix="model.stages.ik.")
 
     @property
     def num_sensors(self) -> int:
@@ -102,6 +137,11 @@ class ModelConfig:
     @property
     def is_lgd(self) -> bool:
         return self.kind in ("lgd_rnn", "lgd")
+
+    @property
+    def is_pose_model(self) -> bool:
+        """True for kinds that output body pose and shape from sensors (not a single two-stage stage)."""
+        return self.kind in POSE_KINDS
 
 
 def lgd_config(cfg: ModelConfig):
@@ -128,8 +168,28 @@ def baseline_config(cfg: ModelConfig):
                           shape_dropout=cfg.shape_dropout, average_shape=cfg.average_shape)
 
 
+def mapper_config(cfg: ModelConfig):
+    """The :class:`~empose_core.models.two_stage.JointMapperConfig` of a ``joint_mapper`` model config."""
+    from empose_core.models.two_stage import JointMapperConfig
+
+    return JointMapperConfig(num_sensors=cfg.num_sensors, use_positions=cfg.use_positions,
+                             use_orientations=cfg.use_orientations, use_mask=cfg.use_mask, hidden=cfg.hidden,
+                             num_layers=cfg.num_layers, bidirectional=cfg.bidirectional and not cfg.causal,
+                             input_dropout=cfg.input_dropout)
+
+
+def ik_config(cfg: ModelConfig):
+    """The :class:`~empose_core.models.lgd.LGDConfig` of an ``lgd_ik`` model config."""
+    from empose_core.models.two_stage import ik_lgd_config
+
+    return ik_lgd_config(hidden=cfg.hidden, num_blocks=cfg.num_blocks, num_iterations=cfg.num_iterations,
+                         step_size=cfg.step_size, mlp_dropout=cfg.mlp_dropout, batch_norm=cfg.batch_norm,
+                         average_shape=cfg.average_shape, use_gradient=cfg.use_gradient)
+
+
 def build_model(cfg: ModelConfig) -> nn.Module:
-    """The bare network of ``cfg`` (LGDModel, BiRNNBaseline or ResNetBaseline), float32, CPU.
+    """The bare network of ``cfg`` (LGDModel, BiRNNBaseline, ResNetBaseline, JointMapper or
+    TwoStageNet), float32, CPU.
 
     The body model is not part of it; :class:`~empose_core.models.estimator.Estimator` adds the
     renderer and the feature building around it.
@@ -138,6 +198,15 @@ def build_model(cfg: ModelConfig) -> nn.Module:
         from empose_core.models.lgd import LGDModel
 
         return LGDModel(lgd_config(cfg))
+    if cfg.kind in ("joint_mapper", "lgd_ik", "two_stage"):
+        from empose_core.models.lgd import LGDModel
+        from empose_core.models.two_stage import JointMapper, TwoStageNet
+
+        if cfg.kind == "joint_mapper":
+            return JointMapper(mapper_config(cfg))
+        if cfg.kind == "lgd_ik":
+            return LGDModel(ik_config(cfg))
+        return TwoStageNet(mapper_config(cfg.mapper_config), ik_config(cfg.ik_config))
     from empose_core.models.baselines import BiRNNBaseline, ResNetBaseline
 
     return (ResNetBaseline if cfg.kind == "resnet" else BiRNNBaseline)(baseline_config(cfg))

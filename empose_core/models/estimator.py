@@ -185,8 +185,19 @@ class Estimator(nn.Module):
             (N, T, M, 3, 3), joints``: the N+1 LGD estimates, or the single estimate of a baseline),
             ``state`` and ``inputs`` (the :meth:`prepare` dict, for the losses).
         """
+        kind = self.cfg.kind
+        if kind == "lgd_ik":
+            return self._forward_ik(batch)
         inp = self.prepare(batch)
         n, t = inp["x"].shape[:2]
+        if kind == "joint_mapper":
+            net = self._parallel if (self.training and self._parallel is not None) else self.net
+            out = net(inp["x"], state=state, frame_mask=inp["frame_valid"])
+            j, r = out["joints"], out["joint_rotations"]
+            if not self.training:
+                j, r = j.detach(), r.detach()
+            return {"theta": None, "beta": None, "joints": j, "joint_rotations": r, "pelvis": None, "history": [],
+                    "state": out["state"], "inputs": inp}
         rows = n * t
         off_t = inp["offset_t"][:, None].expand(n, t, NUM_SENSORS_IN, 3).reshape(rows, NUM_SENSORS_IN, 3)
         off_r = inp["offset_r"][:, None].expand(n, t, NUM_SENSORS_IN, 3, 3).reshape(rows, NUM_SENSORS_IN, 3, 3)
@@ -203,6 +214,8 @@ class Estimator(nn.Module):
                       frame_mask=inp["frame_valid"])
             history = [self._entry(h, n, t) for h in out["history"]]
             theta, beta, state = out["theta"], out["beta"], out["state"]
+        elif self.cfg.kind == "two_stage":
+            return self._forward_two_stage(net, inp, state, render, n, t)
         else:
             out = net(inp["x"], state=state, frame_mask=inp["frame_valid"])
             theta, beta, state = out["theta"], out["beta"], out["state"]
@@ -214,6 +227,85 @@ class Estimator(nn.Module):
             history = [{k: v.detach() for k, v in h.items()} for h in history]
         return {"theta": theta, "beta": beta, "joints": history[-1]["joints"], "pelvis": pv,
                 "history": history, "state": state, "inputs": inp}
+
+    # -- two-stage denoiser (models.two_stage) -----------------------------------------------------
+    def _offsets_rows(self, inp: dict[str, torch.Tensor], n: int, t: int):
+        rows = n * t
+        off_t = inp["offset_t"][:, None].expand(n, t, NUM_SENSORS_IN, 3).reshape(rows, NUM_SENSORS_IN, 3)
+        off_r = inp["offset_r"][:, None].expand(n, t, NUM_SENSORS_IN, 3, 3).reshape(rows, NUM_SENSORS_IN, 3, 3)
+        return off_t, off_r
+
+    def prepare_ik(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Inputs of an ``lgd_ik`` model: ``ik_joints`` ``(N, T, 22, 3)`` m and ``ik_rotations``
+        ``(N, T, 22, 3, 3)`` (e.g. a joint mapper's output, or noisy ground truth from the training
+        windows), else the ground truth ``joints`` / ``joint_rotations``. Returns the :meth:`prepare`
+        layout with the 22 joints as the "sensors" (mask all true)."""
+        from empose_core.models.two_stage import NUM_JOINTS, joint_inputs_features
+
+        keys = ("ik_joints", "ik_rotations") if "ik_joints" in batch else ("joints", "joint_rotations")
+        for key in keys:
+            if key not in batch:
+                raise InputError(f"batch: an lgd_ik model needs {keys[0]!r} and {keys[1]!r} (22 joints and their "
+                                 f"orientations); missing {key!r}")
+        j, r = batch[keys[0]][:, :, :NUM_JOINTS], batch[keys[1]][:, :, :NUM_JOINTS]
+        n, t = j.shape[:2]
+        if j.shape != (n, t, NUM_JOINTS, 3) or r.shape != (n, t, NUM_JOINTS, 3, 3):
+            raise InputError(f"batch[{keys[0]!r}] / [{keys[1]!r}] must be (N, T, 22, 3) / (N, T, 22, 3, 3), got "
+                             f"{tuple(j.shape)} / {tuple(r.shape)}")
+        if not (bool(torch.isfinite(j).all()) and bool(torch.isfinite(r).all())):
+            raise InputError(f"batch: NaN or inf in {keys[0]!r} / {keys[1]!r}")
+        dt, dev = j.dtype, j.device
+        fv = batch.get("frame_valid")
+        fv = torch.ones(n, t, dtype=torch.bool, device=dev) if fv is None else fv.to(torch.bool)
+        off_t, off_r = batch.get("offset_t"), batch.get("offset_r")
+        if off_t is None:
+            off_t = torch.zeros(n, NUM_SENSORS_IN, 3, dtype=dt, device=dev)
+        if off_r is None:
+            off_r = torch.eye(3, dtype=dt, device=dev).expand(n, NUM_SENSORS_IN, 3, 3)
+        mask = torch.ones(n, t, NUM_JOINTS, dtype=torch.bool, device=dev)
+        return {"x": joint_inputs_features(j, r), "positions": j, "rotations": r, "mask": mask,
+                "offset_t": off_t.to(dt), "offset_r": off_r.to(dt), "frame_valid": fv}
+
+    def _final_sensors(self, theta: torch.Tensor, beta: torch.Tensor, inp: dict[str, torch.Tensor], n: int, t: int):
+        """Sensors and pelvis of a final (theta, beta) ``(N, T, ...)``, without autograd."""
+        off_t, off_r = self._offsets_rows(inp, n, t)
+        with torch.no_grad():
+            p, r, j, pv = self.renderer(theta.detach().reshape(n * t, POSE_DIM), beta.detach().reshape(n * t, SHAPE_DIM),
+                                        off_t, off_r)
+        return p, r, j, pv.reshape(n, t, 3)
+
+    def _forward_ik(self, batch: dict[str, torch.Tensor]) -> dict[str, Any]:
+        from empose_core.models.two_stage import JointRenderer
+
+        inp = self.prepare_ik(batch)
+        n, t = inp["x"].shape[:2]
+        net = self._parallel if (self.training and self._parallel is not None) else self.net
+        out = net(inp["x"], inp["positions"], inp["rotations"], inp["mask"], JointRenderer(self.body_model),
+                  frame_mask=inp["frame_valid"])
+        history = [self._entry(h, n, t) for h in out["history"]]
+        theta, beta = out["theta"], out["beta"]
+        *_, pv = self._final_sensors(theta, beta, inp, n, t)
+        if not self.training:
+            theta, beta = theta.detach(), beta.detach()
+            history = [{k: v.detach() for k, v in h.items()} for h in history]
+        return {"theta": theta, "beta": beta, "joints": history[-1]["joints"], "pelvis": pv, "history": history,
+                "state": None, "inputs": inp}
+
+    def _forward_two_stage(self, net, inp: dict[str, torch.Tensor], state, render, n: int, t: int) -> dict[str, Any]:
+        """Joint mapper on the sensors, then the LGD IK on its joints; the returned ``history`` holds
+        one entry with the sensors rendered from the final estimate (for residuals and confidence)."""
+        from empose_core.models.two_stage import NUM_JOINTS, JointRenderer, joint_inputs_features
+
+        m = net.mapper(inp["x"], state=state, frame_mask=inp["frame_valid"])
+        mj, mr = m["joints"], m["joint_rotations"]
+        mask = torch.ones(n, t, NUM_JOINTS, dtype=torch.bool, device=mj.device)
+        out = net.ik(joint_inputs_features(mj, mr), mj, mr, mask, JointRenderer(self.body_model),
+                     frame_mask=inp["frame_valid"])
+        theta, beta = out["theta"].detach(), out["beta"].detach()
+        p, r, j, pv = self._final_sensors(theta, beta, inp, n, t)
+        entry = self._entry((theta, beta, p, r, j), n, t)
+        return {"theta": theta, "beta": beta, "joints": entry["joints"], "pelvis": pv, "history": [entry],
+                "state": m["state"], "inputs": inp, "mapper": {"joints": mj.detach(), "joint_rotations": mr.detach()}}
 
     @staticmethod
     def _entry(h, n: int, t: int) -> dict[str, torch.Tensor]:

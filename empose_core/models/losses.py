@@ -146,12 +146,47 @@ def baseline_loss(out: dict[str, Any], batch: dict[str, torch.Tensor], cfg: Loss
             "fk": fk.detach()}
 
 
+def mapper_loss(out: dict[str, Any], batch: dict[str, torch.Tensor], cfg: LossConfig) -> dict[str, torch.Tensor]:
+    """The joint mapper's loss (two-stage denoiser, supplement section 9: direct supervision with the
+    ground-truth joints and orientations):
+
+    total = l3 L_joints + l1 L_ori, with L_joints the sum over the 22 joints of the Euclidean joint
+    distance (m) and L_ori the sum over the 22 joints of ||R - R_gt||_F (global orientations in the
+    normalised frame). ``pose_weight`` (l1) weighs the orientations, ``fk_weight`` (l3) the joints.
+    """
+    from empose_core.models.two_stage import mapper_loss_terms
+
+    inp = out["inputs"]
+    n, t = inp["x"].shape[:2]
+    for key in ("joints", "joint_rotations"):
+        if key not in batch:
+            raise InputError(f"batch: missing target key {key!r} needed by the joint-mapper loss")
+    tj, tr = batch["joints"][:, :, :22], batch["joint_rotations"][:, :, :22]
+    if tj.shape[:2] != (n, t) or tr.shape[:2] != (n, t):
+        raise InputError(f"batch targets: joints {tuple(tj.shape)}, joint_rotations {tuple(tr.shape)} do not match "
+                         f"the inputs ({n} windows of {t} frames)")
+    d, r = mapper_loss_terms(out["joints"], out["joint_rotations"], tj, tr)
+    valid = inp["frame_valid"]
+    fk, ori = sequence_mean(d, valid), sequence_mean(r, valid)
+    total = cfg.fk_weight * fk + cfg.pose_weight * ori
+    return {"total": total, "fk": fk.detach(), "orientation": ori.detach()}
+
+
 def estimator_loss(estimator, out: dict[str, Any], batch: dict[str, torch.Tensor],
                    cfg: LossConfig) -> dict[str, torch.Tensor]:
-    """The training loss of ``estimator``'s kind (LGD or baseline) for its output ``out`` on ``batch``."""
+    """The training loss of ``estimator``'s kind for its output ``out`` on ``batch``: LGD (also the
+    two-stage IK, whose "sensors" are the 22 joints), baseline, or joint mapper. A combined
+    ``two_stage`` model is not trained as a whole (its stages train independently)."""
     mc = estimator.cfg
     if mc.is_lgd:
         return lgd_loss(out, batch, cfg, mc.faithful_leaked_recon, mc.use_positions, mc.use_orientations)
+    if mc.kind == "lgd_ik":
+        return lgd_loss(out, batch, cfg)
+    if mc.kind == "joint_mapper":
+        return mapper_loss(out, batch, cfg)
+    if mc.kind == "two_stage":
+        raise InputError("a two_stage model is not trained as a whole: train its stages (configs "
+                         "two_stage_12_mapper and two_stage_12_ik) and combine them with empose model combine")
     return baseline_loss(out, batch, cfg)
 
 

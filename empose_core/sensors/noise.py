@@ -733,6 +733,13 @@ def _profile_harsh() -> list[NoiseModel]:
             DropSensorsForSeconds(min_sensors=1, max_sensors=3, min_s=1.0, max_s=5.0)]
 
 
+def _profile_joint_mapper() -> list[NoiseModel]:
+    # supplement sec. 9: "we randomly remove one or several sensor measurements from the input for half
+    # the duration of the given sequence"; on top of the realistic profile, 3 of 4 windows get it
+    return _profile_realistic_dropouts() + [DropSensorsHalfSequence(min_sensors=1, max_sensors=2, fraction=0.5,
+                                                                    probability=0.75)]
+
+
 _PROFILES: dict[str, Any] = {
     "none": lambda: [],
     # EM-POSE's released LGD RNN trains without measurement noise; its only augmentation is the
@@ -741,6 +748,7 @@ _PROFILES: dict[str, Any] = {
     "default": _profile_default,
     "realistic_dropouts": _profile_realistic_dropouts,
     "harsh": _profile_harsh,
+    "joint_mapper": _profile_joint_mapper,
 }
 
 
@@ -750,7 +758,7 @@ def noise_model_names() -> tuple[str, ...]:
 
 
 def noise_profile_names() -> tuple[str, ...]:
-    """Names of the predefined profiles: none, paper, default, realistic_dropouts, harsh."""
+    """Names of the predefined profiles: none, paper, default, realistic_dropouts, harsh, joint_mapper."""
     return tuple(_PROFILES)
 
 

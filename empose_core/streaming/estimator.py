@@ -63,7 +63,8 @@ from empose_core.sensors.normalisation import (DeployNormaliser, NormalisationFr
                                                deploy_normalise, heading_from_rotation)
 from empose_core.sensors.offsets import SubjectOffsets
 from empose_core.sensors.sets import ROOT_PROXY_SENSOR, SENSOR_NAMES, canonical_sensor_name
-from empose_core.streaming.fast import NUM_BODY_JOINTS, LeanModel, RenderResult
+from empose_core.streaming.fast import NUM_BODY_JOINTS, RenderResult
+from empose_core.streaming.two_stage import make_lean
 from empose_core.streaming.types import BodyEstimate, StreamStats, TrackerInput
 
 logger = logging.getLogger("empose.streaming")
@@ -311,7 +312,7 @@ class StreamingEstimator:
         self.estimator = est
         self.offsets = self._load_calibration(calibration)
         with torch.no_grad():
-            self.lean = LeanModel(est, self.offsets[0], self.offsets[1])
+            self.lean = make_lean(est, self.offsets[0], self.offsets[1])
         self.kind = est.cfg.kind
         self.model_sensors = tuple(SENSOR_NAMES[i] for i in est.active)
         self.active = torch.tensor(est.active, dtype=torch.long, device=self.device)
@@ -402,6 +403,8 @@ class StreamingEstimator:
         with torch.no_grad():
             self.lean.set_offsets(*self.offsets)
             self._rest = self._rest_output()
+        if hasattr(self.fallback, "set_calibration"):
+            self.fallback.set_calibration(calibration)
 
     def _configured_sensors(self, sensors) -> tuple[str, ...] | None:
         if sensors is None:
@@ -552,6 +555,8 @@ class StreamingEstimator:
         """Forget everything about the stream (state, normaliser, shape, timestamps, held output)."""
         self._ctx = self._new_context()
         self.stats.resets += 1
+        if hasattr(self.fallback, "reset"):
+            self.fallback.reset()
 
     def _warn_once(self, cause: str, message: str) -> None:
         if cause not in self._warned:
@@ -653,6 +658,13 @@ class StreamingEstimator:
 
     def _step(self, frame: TrackerInput, t0: float) -> BodyEstimate:
         ctx = self._ctx
+        observe = getattr(self.fallback, "observe", None)
+        if observe is not None:  # a stateful fallback (TwoStageFallback) sees every frame
+            try:
+                observe(frame)
+            except Exception as exc:  # noqa: BLE001 - a failing hook must not stop the stream
+                self._warn_once("fallback_error", f"fallback estimator failed ({type(exc).__name__}: {exc}); "
+                                "using the model's estimate")
         stamp, arrays, reason, dropped = self._prepare(frame)
         self.stats.dropped_sensors += dropped
         if arrays is not None:

@@ -1,0 +1,182 @@
+"""Two-stage denoiser of EM-POSE (supplement section 9, Fig. 11): joint mapper + LGD IK.
+
+Stage one, the **joint mapper**, maps (possibly incomplete) EM measurements to the 22 SMPL body
+joint positions J_t and joint orientations R_t. It is a 2-layer LSTM (bidirectional for offline
+use, unidirectional ``causal`` for live use), trained with random sensor removal
+(``data.noise: joint_mapper``) and supervised directly with the ground-truth joints and
+orientations. Stage two, the **IK**, lifts (J_t, R_t) to SMPL pose and shape with learned
+gradient descent: it is an :class:`~empose_core.models.lgd.LGDModel` whose "sensors" are the 22
+joints (position + orientation) and whose renderer is the body model's forward kinematics. The IK
+trains on ground-truth joints with Gaussian input noise (``data.ik_noise_m``/``ik_noise_rad``).
+The stages train independently (``two_stage_12_mapper`` / ``two_stage_12_ik``) and are combined
+into one ``two_stage`` checkpoint with ``empose model combine``.
+
+Frames and units: everything is in the model's normalised frame (SMPL axes, y up), metres.
+Joint positions are those of FK(theta, beta) with trans = 0 (the pelvis sits at J0(beta)), like
+the training targets ``batch['joints']``; joint orientations are the global (chain-accumulated)
+joint rotations in the normalised frame, i.e. relative to the normalisation frame (the GT root
+with ``paper`` normalisation: root-relative as in the supplement; the back sensor's heading frame
+with ``deploy``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from empose_core.models.features import input_size
+from empose_core.models.lgd import LGDConfig, LGDModel
+from empose_core.rotations import rot6d_to_matrix
+
+NUM_JOINTS = 22
+
+
+@dataclass
+class JointMapperConfig:
+    num_sensors: int = 12
+    use_positions: bool = True
+    use_orientations: bool = True
+    use_mask: bool = True
+    hidden: int = 512               # LSTM size per direction
+    num_layers: int = 2
+    bidirectional: bool = False     # True: the offline BiRNN of the supplement
+    input_dropout: float = 0.0
+
+    @property
+    def input_dim(self) -> int:
+        return input_size(self.num_sensors, self.use_positions, self.use_orientations, self.use_mask)
+
+
+class JointMapper(nn.Module):
+    """Sensor features ``x`` ``(N, T, D)`` -> joints ``(N, T, 22, 3)`` m and orientations ``(N, T, 22, 3, 3)``.
+
+    Orientations are predicted as 6D (two columns) and orthonormalised (Gram-Schmidt), so they are
+    always proper rotations.
+    """
+
+    def __init__(self, cfg: JointMapperConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.input_dropout = nn.Dropout(cfg.input_dropout) if cfg.input_dropout > 0 else nn.Identity()
+        self.rnn = nn.LSTM(cfg.input_dim, cfg.hidden, cfg.num_layers, batch_first=True,
+                           bidirectional=cfg.bidirectional)
+        feat = cfg.hidden * (2 if cfg.bidirectional else 1)
+        self.joints = nn.Linear(feat, NUM_JOINTS * 3)
+        self.orientations = nn.Linear(feat, NUM_JOINTS * 6)
+        with torch.no_grad():  # start at identity orientations: 6D bias = (e_x, e_y)
+            self.orientations.bias.copy_(torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0]).repeat(NUM_JOINTS))
+
+    def heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """LSTM features ``(..., F)`` -> joints ``(..., 22, 3)``, orientations ``(..., 22, 3, 3)``."""
+        j = self.joints(h).unflatten(-1, (NUM_JOINTS, 3))
+        r = rot6d_to_matrix(self.orientations(h).unflatten(-1, (NUM_JOINTS, 6)))
+        return j, r
+
+    def forward(self, x: torch.Tensor, state=None, frame_mask=None) -> dict:
+        h, state = self.rnn(self.input_dropout(x), state)
+        j, r = self.heads(h)
+        return {"joints": j, "joint_rotations": r, "state": state}
+
+
+def ik_lgd_config(hidden: int = 512, num_blocks: int = 2, num_iterations: int = 3, step_size: float = 0.1,
+                  mlp_dropout: float = 0.0, batch_norm: bool = True, average_shape: bool = True,
+                  use_gradient: bool = True) -> LGDConfig:
+    """The LGD configuration of the IK stage: 22 joint "sensors" (position + orientation), no mask
+    input (the mapper always outputs all joints), per-frame MLP initial estimate (no RNN: the IK is
+    stateless; temporal context lives in the mapper)."""
+    return LGDConfig(num_sensors=NUM_JOINTS, use_positions=True, use_orientations=True, use_mask=False,
+                     use_rnn=False, hidden=hidden, num_blocks=num_blocks, num_iterations=num_iterations,
+                     step_size=step_size, mlp_dropout=mlp_dropout, batch_norm=batch_norm,
+                     average_shape=average_shape, use_gradient=use_gradient)
+
+
+class JointRenderer:
+    """``render(theta (B, 66), beta (B, 10)) -> (joints (B, 22, 3), orientations (B, 22, 3, 3), joints)``:
+    the IK's renderer (forward kinematics with trans = 0, no mesh), in the :class:`LGDModel`
+    renderer signature (the third output is the joints again)."""
+
+    def __init__(self, body_model):
+        self.body_model = body_model
+
+    def __call__(self, theta: torch.Tensor, beta: torch.Tensor):
+        out = self.body_model.forward_joints(theta.reshape(-1, NUM_JOINTS, 3), beta)
+        j = out.joints[:, :NUM_JOINTS]
+        return j, out.joint_rotations[:, :NUM_JOINTS], j
+
+
+class TwoStageNet(nn.Module):
+    """The combined network: ``mapper`` (:class:`JointMapper`) then ``ik`` (:class:`LGDModel` on joints)."""
+
+    def __init__(self, mapper_cfg: JointMapperConfig, ik_cfg: LGDConfig):
+        super().__init__()
+        self.mapper = JointMapper(mapper_cfg)
+        self.ik = LGDModel(ik_cfg)
+
+
+def joint_inputs_features(joints: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
+    """IK input vector of joints ``(..., 22, 3)`` and orientations ``(..., 22, 3, 3)``: ``(..., 264)``
+    (positions block, then the rotations flattened row-major, as the sensor features)."""
+    return torch.cat([joints.flatten(-2), rotations.flatten(-3)], dim=-1)
+
+
+def perturb_joints(joints: torch.Tensor, rotations: torch.Tensor, sigma_m: float, sigma_rad: float,
+                   generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """IK training augmentation: joints + N(0, sigma_m^2) per coordinate; orientations times a random
+    rotation exp(w^), w ~ N(0, sigma_rad^2 I) (right-multiplied: a perturbation in the joint's frame).
+    Shapes ``(..., 22, 3)`` / ``(..., 22, 3, 3)``; returns new tensors."""
+    from empose_core.rotations import axis_angle_to_matrix
+
+    if sigma_m > 0:
+        joints = joints + sigma_m * torch.randn(joints.shape, generator=generator, dtype=joints.dtype)
+    if sigma_rad > 0:
+        w = sigma_rad * torch.randn(rotations.shape[:-1], generator=generator, dtype=rotations.dtype)
+        rotations = rotations @ axis_angle_to_matrix(w)
+    return joints, rotations
+
+
+def mapper_loss_terms(joints: torch.Tensor, rotations: torch.Tensor, target_joints: torch.Tensor,
+                      target_rotations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-frame joint-mapper errors ``(N, T)``: sum over the 22 joints of the Euclidean distance (m),
+    and sum over the 22 joints of the Frobenius norm of the orientation difference."""
+    d = ((joints - target_joints) ** 2).sum(-1).add(1e-12).sqrt().sum(-1)
+    r = ((rotations - target_rotations) ** 2).sum((-1, -2)).add(1e-12).sqrt().sum(-1)
+    return d, r
+
+
+def combine_two_stage(mapper_ckpt, ik_ckpt, device="cpu"):
+    """A ``two_stage`` :class:`~empose_core.models.estimator.Estimator` from a trained joint mapper
+    and a trained IK checkpoint (directories or shipped names), plus a ``training`` summary of both.
+
+    Raises:
+        ModelFileError / InputError: a checkpoint of the wrong kind, different normalisations, or
+            an IK whose sensor set differs from the mapper's.
+    """
+    from empose_core.config import to_dict
+    from empose_core.errors import InputError
+    from empose_core.models.checkpoint import load_checkpoint
+    from empose_core.models.config import ModelConfig
+    from empose_core.models.estimator import build_estimator
+
+    mapper, m_info = load_checkpoint(mapper_ckpt, device=device)
+    ik, i_info = load_checkpoint(ik_ckpt, device=device)
+    if mapper.cfg.kind != "joint_mapper":
+        raise InputError(f"--mapper {mapper_ckpt}: a {mapper.cfg.kind} checkpoint, not a joint_mapper")
+    if ik.cfg.kind != "lgd_ik":
+        raise InputError(f"--ik {ik_ckpt}: a {ik.cfg.kind} checkpoint, not an lgd_ik")
+    if mapper.cfg.normalisation != ik.cfg.normalisation:
+        raise InputError(f"the mapper uses {mapper.cfg.normalisation!r} normalisation and the IK "
+                         f"{ik.cfg.normalisation!r}; both stages must use the same")
+    m_cfg, i_cfg = to_dict(mapper.cfg), to_dict(ik.cfg)
+    i_cfg["sensors"] = mapper.cfg.sensors  # the IK's input is always the 22 joints
+    cfg = ModelConfig(kind="two_stage", sensors=mapper.cfg.sensors, normalisation=mapper.cfg.normalisation,
+                      use_positions=mapper.cfg.use_positions, use_orientations=mapper.cfg.use_orientations,
+                      use_mask=mapper.cfg.use_mask, body_model=mapper.cfg.body_model,
+                      stages={"mapper": m_cfg, "ik": i_cfg})
+    est = build_estimator(cfg, device=device, body_model=mapper.body_model)
+    est.net.mapper.load_state_dict(mapper.net.state_dict(), strict=True)
+    est.net.ik.load_state_dict(ik.net.state_dict(), strict=True)
+    est.eval()
+    training = {"mapper": {"path": m_info["path"], **(m_info.get("training") or {})},
+                "ik": {"path": i_info["path"], **(i_info.get("training") or {})}}
+    return est, training

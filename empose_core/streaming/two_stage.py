@@ -1,0 +1,232 @@
+"""The two-stage denoiser in the streaming estimator: its lean per-frame path and the fallback hook.
+
+:class:`LeanTwoStage` is the :class:`~empose_core.streaming.fast.LeanModel` of a ``two_stage``
+estimator (:mod:`empose_core.models.two_stage`): the causal joint mapper is stepped one frame at a
+time (hand-stepped LSTM, carried state), its joints and orientations feed the IK's init MLPs and N
+LGD steps whose joint-loss gradient is computed in closed form (:func:`joint_loss_render`, no
+autograd: the streaming path runs under ``torch.inference_mode``), and the final estimate's sensors
+are rendered by the lean sensor renderer (for the world outputs, residuals and the confidence).
+So a ``StreamingEstimator(two_stage_model)`` works like one on an LGD RNN: calibration,
+normalisation, shape warm-up, resets, never NaN, ``run_offline``.
+
+:class:`TwoStageFallback` plugs a second streaming estimator on a two-stage model into the
+``fallback`` hook of an LGD RNN stream: it is stepped on **every** frame (``observe``), so the
+mapper's recurrent state is always warm, and its estimate replaces the LGD RNN's on frames in which
+one of the model's sensors is missing (cross-faded over ``transition_frames``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from empose_core.errors import InputError
+from empose_core.models.lgd import POSE_DIM
+from empose_core.models.two_stage import NUM_JOINTS, joint_inputs_features
+from empose_core.rotations import axis_angle_to_matrix
+from empose_core.streaming.fast import (_LOSS_EPS, FusedMLPPair, LeanLSTM, LeanModel, LeanRenderer, _cross, _mix,
+                                        _mm33, _mtv3)
+from empose_core.streaming.types import BodyEstimate, TrackerInput
+
+
+@dataclass
+class JointRender:
+    """Joints ``(B, 22, 3)`` and global orientations ``(B, 22, 3, 3)`` of FK(theta, beta), trans = 0,
+    with the joint-loss gradients ``grad_theta (B, 66)`` / ``grad_beta (B, 10)`` when asked for."""
+
+    joints: torch.Tensor
+    rotations: torch.Tensor
+    grad_theta: torch.Tensor | None = None
+    grad_beta: torch.Tensor | None = None
+
+
+def joint_loss_render(r: LeanRenderer, theta: torch.Tensor, beta: torch.Tensor, joints: torch.Tensor | None = None,
+                      rotations: torch.Tensor | None = None, grad: bool = False) -> JointRender:
+    """FK of ``theta (B, 66)``, ``beta (B, 10)`` with the lean renderer's kinematic tables and, with
+    ``grad``, the closed-form gradient of the IK's reconstruction loss
+    ``L = sum_j ||X_j - J_j||_2 + ||G_j - R_j||_F`` (:func:`~empose_core.models.lgd.reconstruction_loss`
+    on the 22 joints, all valid) with respect to theta and beta.
+
+    The backward is the chain part of :meth:`LeanRenderer.render` with the joint positions and
+    global rotations as the leaves: a world rotation at joint j turns its subtree about X_j, so
+    ``dL/domega_j = sum_{k in sub(j)} (tau_k + X_k x gX_k) - X_j x sum_{k in sub(j)} gX_k``,
+    ``tau_k = vee(gG_k G_k^T - G_k gG_k^T)``; then the right Jacobian to axis-angle, and the rest
+    joints to beta through the joint shape directions. Tested against autograd of the body model.
+    """
+    b = theta.shape[0]
+    aa = theta.reshape(b, NUM_JOINTS, 3)
+    rloc = axis_angle_to_matrix(aa)
+    jr = r.joint_template + (beta @ r.joint_shapedirs).view(b, NUM_JOINTS, 3)
+    g, x, gp, _ = r.forward_kinematics(rloc, jr)
+    out = JointRender(x, g)
+    if not grad:
+        return out
+    dp = x - joints
+    ep = ((dp * dp).sum(-1) + _LOSS_EPS).sqrt()
+    dr = g - rotations
+    er = ((dr * dr).sum((-1, -2)) + _LOSS_EPS).sqrt()
+    gx = dp / ep[..., None]
+    gg = dr / er[..., None, None]
+    mm = _mm33(gg, g.transpose(-1, -2))
+    tau = torch.stack([mm[..., 2, 1] - mm[..., 1, 2], mm[..., 0, 2] - mm[..., 2, 0],
+                       mm[..., 1, 0] - mm[..., 0, 1]], dim=-1)
+    sums = _mix(torch.cat([tau + _cross(x, gx), gx], -1), r.subtree_t)
+    s_a, s_f = sums[..., :3], sums[..., 3:]
+    g_local = _mtv3(g, s_a - _cross(x, s_f))
+    phi2 = (aa * aa).sum(-1, keepdim=True)
+    small = phi2 < 1e-6
+    phi = torch.where(small, torch.ones_like(phi2), phi2).sqrt()
+    ca = torch.where(small, 0.5 - phi2 / 24.0, (1.0 - torch.cos(phi)) / (phi * phi))
+    cb = torch.where(small, 1.0 / 6.0 - phi2 / 120.0, (phi - torch.sin(phi)) / (phi * phi * phi))
+    t1 = _cross(aa, g_local)
+    out.grad_theta = (g_local + ca * t1 + cb * _cross(aa, t1)).reshape(b, POSE_DIM)
+    gjr = _mix(_mtv3(gp, s_f), r.rel_matrix)
+    out.grad_beta = gjr.reshape(b, -1) @ r.joint_shapedirs_t
+    return out
+
+
+class LeanTwoStage(LeanModel):
+    """Inference of a ``two_stage`` :class:`~empose_core.models.estimator.Estimator` on ``B`` rows
+    without autograd (module docstring). The joint mapper must be causal (unidirectional).
+
+    ``initial`` returns theta0 packed with the IK inputs, ``[theta0 (66) | x_ik (264)]``, so that the
+    offline path (:meth:`StreamingEstimator.run_offline`), which slices theta0 by rows between
+    ``initial`` and ``refine``, keeps every row's mapper output with it; ``refine`` unpacks it.
+    """
+
+    def __init__(self, estimator, offset_t: torch.Tensor | None = None, offset_r: torch.Tensor | None = None):
+        cfg = estimator.cfg
+        if cfg.kind != "two_stage":
+            raise InputError(f"LeanTwoStage needs a two_stage model, got {cfg.kind}")
+        if cfg.normalisation != "deploy":
+            raise InputError(f"model normalisation {cfg.normalisation!r}: streaming needs a model trained with "
+                             "'deploy' normalisation (the 'paper' normalisation uses ground truth)")
+        net = estimator.net
+        if net.mapper.rnn.bidirectional:
+            raise InputError("the two-stage model's joint mapper is bidirectional (offline); it cannot run live "
+                             "(train the mapper with model.causal: true)")
+        ref = next(net.parameters())
+        self.dtype, self.device = ref.dtype, ref.device
+        f = dict(dtype=self.dtype, device=self.device)
+        self.cfg = cfg
+        self.kind = cfg.kind
+        self.estimator = estimator
+        self.renderer = LeanRenderer(estimator, offset_t, offset_r)
+        self.num_sensors = self.renderer.num_sensors
+        self.lstm = LeanLSTM(net.mapper.rnn, **f)
+        w = torch.cat([net.mapper.joints.weight.detach(), net.mapper.orientations.weight.detach()], 0)
+        bias = torch.cat([net.mapper.joints.bias.detach(), net.mapper.orientations.bias.detach()], 0)
+        self.head_w, self.head_b = w.t().contiguous().to(**f), bias.to(**f)
+        lc = net.ik.cfg
+        self.num_iterations = lc.num_iterations
+        self.step_size = float(lc.step_size)
+        self.use_gradient = bool(lc.use_gradient)
+        self.init_mlps = FusedMLPPair(net.ik.pose_init, net.ik.shape_init, **f)
+        self.iter_mlps = FusedMLPPair(net.ik.pose_iter, net.ik.shape_iter, **f)
+        self.mapper = net.mapper
+
+    @property
+    def recurrent(self) -> bool:
+        return True
+
+    def _mapper_outputs(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        from empose_core.rotations import rot6d_to_matrix
+
+        o = torch.addmm(self.head_b, h, self.head_w)
+        j = o[:, :NUM_JOINTS * 3].reshape(-1, NUM_JOINTS, 3)
+        r = rot6d_to_matrix(o[:, NUM_JOINTS * 3:].reshape(-1, NUM_JOINTS, 6))
+        return j, r, joint_inputs_features(j, r)
+
+    def initial(self, x: torch.Tensor, state, sequence: bool = False):
+        """Mapper step(s) and the IK's initial estimate: ``x (B, D)`` sensor features -> packed
+        ``[theta0 | x_ik]`` ``(B, 66 + 264)``, beta0 ``(B, 10)``, state."""
+        h, state = self.lstm.sequence(x, state) if sequence else self.lstm.step(x, state)
+        _, _, xik = self._mapper_outputs(h)
+        th, be = self.init_mlps(xik)
+        return torch.cat([th, xik], -1), be, state
+
+    def _ik_steps(self, xik: torch.Tensor, theta: torch.Tensor, beta: torch.Tensor,
+                  keep: torch.Tensor | float) -> tuple[torch.Tensor, torch.Tensor]:
+        b = xik.shape[0]
+        tj = xik[:, :NUM_JOINTS * 3].reshape(b, NUM_JOINTS, 3)
+        tr = xik[:, NUM_JOINTS * 3:].reshape(b, NUM_JOINTS, 3, 3)
+        for _ in range(self.num_iterations):
+            z = [xik, theta, beta]
+            if self.use_gradient:
+                res = joint_loss_render(self.renderer, theta, beta, tj, tr, grad=True)
+                z += [res.grad_theta, res.grad_beta]
+            d_theta, d_beta = self.iter_mlps(torch.cat(z, -1))
+            theta = theta + self.step_size * d_theta
+            beta = beta + self.step_size * d_beta * keep
+        return theta, beta
+
+    def frame_core(self, pos, rot, mask, h, c, fixed, mean_beta, mean_beta0, deviation, rate):
+        """:meth:`LeanModel.frame_core` for the two-stage model (same arguments and outputs)."""
+        x = self.features(pos, rot, mask)
+        packed, beta0, state = self.initial(x, None if h is None else (h, c))
+        theta, xik = packed[:, :POSE_DIM], packed[:, POSE_DIM:]
+        dev = deviation + rate * (beta0 - mean_beta0 - deviation)
+        beta = torch.where(fixed, mean_beta + dev, beta0)
+        keep = (~fixed).to(beta.dtype)
+        theta, beta = self._ik_steps(xik, theta, beta, keep)
+        fin = self.renderer.render(theta, beta, pos, rot, mask)
+        h, c = state
+        return (theta, beta, beta0, dev, fin.positions, fin.rotations, fin.joints, fin.joint_rotations, fin.reference,
+                fin.rest_pelvis, fin.pos_residual, fin.rot_residual, h, c)
+
+    def refine(self, x, positions, rotations, mask, theta, beta, fixed_beta=None):
+        """The IK's LGD steps from the packed ``[theta0 | x_ik]`` and the final sensor render."""
+        theta, xik = theta[:, :POSE_DIM], theta[:, POSE_DIM:]
+        if fixed_beta is not None:
+            beta = fixed_beta
+        theta, beta = self._ik_steps(xik, theta, beta, 0.0 if fixed_beta is not None else 1.0)
+        final = self.renderer.render(theta, beta, positions, rotations, mask, grad=False)
+        return theta, beta, final
+
+
+def make_lean(estimator, offset_t=None, offset_r=None) -> LeanModel:
+    """The lean inference object of ``estimator``'s kind."""
+    if estimator.cfg.kind == "two_stage":
+        return LeanTwoStage(estimator, offset_t, offset_r)
+    if not estimator.cfg.is_pose_model:
+        raise InputError(f"a {estimator.cfg.kind} model is one stage of the two-stage denoiser, not a pose "
+                         "estimator; combine the stages with: empose model combine --mapper ... --ik ...")
+    return LeanModel(estimator, offset_t, offset_r)
+
+
+class TwoStageFallback:
+    """The two-stage denoiser as the ``fallback`` of a :class:`StreamingEstimator` (module docstring).
+
+    Args:
+        model: a ``two_stage`` checkpoint path / shipped name or Estimator.
+        **kwargs: passed to its own :class:`StreamingEstimator` (calibration, threads, shape settings;
+            use the same as the primary stream). ``fallback`` is not allowed.
+    """
+
+    def __init__(self, model="two_stage_12", **kwargs):
+        from empose_core.streaming.estimator import StreamingEstimator
+
+        if "fallback" in kwargs:
+            raise InputError("TwoStageFallback: the two-stage stream cannot itself have a fallback")
+        self.stream = StreamingEstimator(model, **kwargs)
+        if self.stream.kind != "two_stage":
+            raise InputError(f"fallback model: a {self.stream.kind} model, not a two_stage one")
+        self.last: BodyEstimate | None = None
+        self._last_stamp: float | None = None
+
+    def observe(self, frame: TrackerInput) -> None:
+        """Step the two-stage stream on every frame (called by the primary stream before its own step)."""
+        self.last = self.stream.step(frame)
+        self._last_stamp = float(frame.timestamp)
+
+    def set_calibration(self, calibration) -> None:
+        self.stream.set_calibration(calibration)
+
+    def reset(self) -> None:
+        self.stream.reset()
+        self.last = None
+
+    def __call__(self, frame: TrackerInput, primary: BodyEstimate) -> BodyEstimate | None:
+        if self.last is None or self._last_stamp != float(frame.timestamp) or not self.last.valid:
+            return None
+        return self.last

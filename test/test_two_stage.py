@@ -1,0 +1,287 @@
+"""The two-stage denoiser (empose_core.models.two_stage, empose_core.streaming.two_stage)."""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from empose_core.errors import EmposeError, InputError
+from empose_core.models import ModelConfig, build_estimator, estimator_loss, load_checkpoint, save_checkpoint
+from empose_core.models.lgd import reconstruction_loss
+from empose_core.models.losses import LossConfig
+from empose_core.models.two_stage import JointRenderer, combine_two_stage, joint_inputs_features, perturb_joints
+from empose_core.rotations import axis_angle_to_matrix, geodesic_angle
+from empose_core.sensors.measurements import SensorMeasurements
+from empose_core.sensors.normalisation import deploy_normalise
+from empose_core.sensors.offsets import random_subject_offsets
+from empose_core.streaming import LeanRenderer, StreamingEstimator
+from empose_core.streaming.two_stage import TwoStageFallback, joint_loss_render
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_streaming import RATE, assert_outputs_close, frames_of, recording, stacked, stream, tiny_estimator  # noqa: E402
+
+MAPPER = {"kind": "joint_mapper", "sensors": "12", "hidden": 16, "num_layers": 2, "causal": True}
+IK = {"kind": "lgd_ik", "sensors": "12", "hidden": 16, "num_blocks": 1, "num_iterations": 2}
+
+
+def tiny_two_stage(seed: int = 0, dtype=torch.float32, sensors: str = "12"):
+    torch.manual_seed(seed)
+    cfg = ModelConfig(kind="two_stage", sensors=sensors, stages={"mapper": dict(MAPPER, sensors=sensors),
+                                                                 "ik": dict(IK, sensors=sensors)})
+    est = build_estimator(cfg, dtype=dtype).eval()
+    with torch.no_grad():  # untrained BatchNorm statistics that are not the identity
+        for m in est.modules():
+            if isinstance(m, torch.nn.BatchNorm1d):
+                m.running_mean.uniform_(-0.1, 0.1)
+                m.running_var.uniform_(0.5, 2.0)
+    return est
+
+
+# ------------------------------------------------------------------------------------------------
+# model, losses, checkpoints
+
+
+def test_joint_loss_gradient_matches_autograd():
+    est = tiny_two_stage(dtype=torch.float64)
+    r = LeanRenderer(est)
+    g = torch.Generator().manual_seed(0)
+    theta = 0.4 * torch.randn(5, 66, generator=g, dtype=torch.float64)
+    theta[0, 3:6] = 0.0  # a zero joint rotation: the small-angle branch of the Jacobian
+    beta = torch.randn(5, 10, generator=g, dtype=torch.float64)
+    tj = 0.3 * torch.randn(5, 22, 3, generator=g, dtype=torch.float64)
+    tr = axis_angle_to_matrix(torch.randn(5, 22, 3, generator=g, dtype=torch.float64))
+    lean = joint_loss_render(r, theta, beta, tj, tr, grad=True)
+    th, be = theta.clone().requires_grad_(), beta.clone().requires_grad_()
+    j, rot, _ = JointRenderer(est.body_model)(th, be)
+    torch.testing.assert_close(lean.joints, j.detach(), atol=1e-12, rtol=0)
+    torch.testing.assert_close(lean.rotations, rot.detach(), atol=1e-12, rtol=0)
+    loss = reconstruction_loss(tj, tr, j, rot, torch.ones(5, 22, dtype=torch.bool)).sum()
+    gt, gb = torch.autograd.grad(loss, [th, be])
+    torch.testing.assert_close(lean.grad_theta, gt, atol=1e-10, rtol=1e-8)
+    torch.testing.assert_close(lean.grad_beta, gb, atol=1e-10, rtol=1e-8)
+
+
+def _windows(cfg_over: dict | None = None, batch: int = 2, window: int = 8):
+    from empose_core.data.windows import DataConfig, WindowSynthesizer
+
+    cfg = DataConfig(window=window, batch_size=batch, pool_clips=2, clip_seconds=8.0, offset_subjects=2,
+                     num_workers=0, noise="joint_mapper", **(cfg_over or {}))
+    return WindowSynthesizer(cfg, seed=3).batch()
+
+
+def test_windows_carry_joint_orientations_and_noisy_ik_inputs():
+    b = _windows({"ik_inputs": True, "ik_noise_m": 0.02, "ik_noise_rad": 0.1})
+    r = b["joint_rotations"]
+    assert r.shape == (2, 8, 22, 3, 3)
+    torch.testing.assert_close(r @ r.transpose(-1, -2), torch.eye(3).expand_as(r), atol=1e-5, rtol=0)
+    d = (b["ik_joints"] - b["joints"]).std()
+    assert 0.012 < float(d) < 0.03
+    ang = geodesic_angle(b["ik_rotations"], r)
+    assert 0.05 < float(ang.mean()) < 0.3
+    plain = _windows()
+    assert "ik_joints" not in plain
+
+
+def test_stage_losses_fall_with_training_steps():
+    from empose_core.models import LossConfig
+
+    torch.manual_seed(0)
+    batch = _windows({"ik_inputs": True}, batch=4, window=8)
+    for stage in (MAPPER, IK):
+        est = build_estimator(ModelConfig(**stage)).train()
+        opt = torch.optim.Adam(est.net.parameters(), lr=3e-3)
+        losses = []
+        for _ in range(6):
+            opt.zero_grad()
+            loss = estimator_loss(est, est(batch), batch, LossConfig(fk_weight=1.0, pose_weight=0.1))["total"]
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+        assert losses[-1] < losses[0], (stage["kind"], losses)
+
+
+def test_two_stage_forward_is_mapper_then_ik():
+    est = tiny_two_stage()
+    meas = recording(12, seed=1)
+    pn, rn, mn, frame = deploy_normalise(meas.positions[None], meas.rotations[None], meas.mask[None], 0)
+    batch = {"positions": pn, "rotations": rn, "mask": mn, "frame_valid": frame.valid}
+    with torch.no_grad():
+        out = est(batch)
+        inp = est.prepare(batch)
+        m = est.net.mapper(inp["x"])
+        ik = est.net.ik(joint_inputs_features(m["joints"], m["joint_rotations"]), m["joints"], m["joint_rotations"],
+                        torch.ones(1, 12, 22, dtype=torch.bool), JointRenderer(est.body_model),
+                        frame_mask=inp["frame_valid"])
+    torch.testing.assert_close(out["theta"], ik["theta"])
+    torch.testing.assert_close(out["mapper"]["joints"], m["joints"])
+    assert out["pelvis"].shape == (1, 12, 3) and out["history"][-1]["positions"].shape == (1, 12, 12, 3)
+    with pytest.raises(InputError, match="not trained as a whole"):
+        estimator_loss(est, out, batch, LossConfig())
+
+
+def test_combine_round_trip_and_wrong_kinds(tmp_path):
+    torch.manual_seed(0)
+    mapper = build_estimator(ModelConfig(**MAPPER)).eval()
+    ik = build_estimator(ModelConfig(**IK)).eval()
+    save_checkpoint(tmp_path / "m", mapper)
+    save_checkpoint(tmp_path / "i", ik)
+    est, training = combine_two_stage(tmp_path / "m", tmp_path / "i")
+    assert est.cfg.kind == "two_stage" and set(training) == {"mapper", "ik"}
+    for k, v in mapper.net.state_dict().items():
+        assert torch.equal(est.net.mapper.state_dict()[k], v)
+    save_checkpoint(tmp_path / "ts", est, training=training)
+    back, _ = load_checkpoint(tmp_path / "ts")
+    for k, v in est.state_dict().items():
+        assert torch.equal(back.state_dict()[k], v), k
+    with pytest.raises(InputError, match="not a joint_mapper"):
+        combine_two_stage(tmp_path / "i", tmp_path / "i")
+    with pytest.raises(InputError, match="not an lgd_ik"):
+        combine_two_stage(tmp_path / "m", tmp_path / "m")
+    with pytest.raises(InputError, match="stages"):
+        ModelConfig(kind="two_stage")
+
+
+def test_combine_cli(tmp_path, capsys):
+    from empose_core.cli.main import main
+
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "m", build_estimator(ModelConfig(**MAPPER)))
+    save_checkpoint(tmp_path / "i", build_estimator(ModelConfig(**IK)))
+    assert main(["model", "combine", "--mapper", str(tmp_path / "m"), "--ik", str(tmp_path / "i"),
+                 "--out", str(tmp_path / "ts"), "--float16"]) == 0
+    assert "two_stage" in capsys.readouterr().out
+    est, info = load_checkpoint(tmp_path / "ts")
+    assert est.cfg.kind == "two_stage" and info["weights"]["dtype"] == "float16"
+    assert main(["model", "combine", "--mapper", str(tmp_path / "i"), "--ik", str(tmp_path / "i"),
+                 "--out", str(tmp_path / "bad")]) == 2
+    assert "not a joint_mapper" in capsys.readouterr().err
+
+
+def test_perturb_joints_is_seeded():
+    j = torch.zeros(2, 3, 22, 3)
+    r = torch.eye(3).expand(2, 3, 22, 3, 3)
+    a = perturb_joints(j, r, 0.01, 0.05, torch.Generator().manual_seed(1))
+    b = perturb_joints(j, r, 0.01, 0.05, torch.Generator().manual_seed(1))
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
+    assert not torch.equal(a[0], j)
+
+
+# ------------------------------------------------------------------------------------------------
+# streaming
+
+
+def test_two_stage_streaming_equals_library_estimator_per_frame():
+    est = tiny_two_stage()
+    off = random_subject_offsets(4)
+    meas = recording(30, seed=3, offsets=off)
+    mask = meas.mask.clone()
+    mask[8:16, 5] = False
+    se = StreamingEstimator(est, calibration=off, shape_warmup_s=math.inf, transition_frames=0)
+    outs = stream(se, frames_of(meas, mask=mask))
+    assert all(o.valid and o.path == "two_stage" for o in outs)
+    pn, rn, mn, frame = deploy_normalise(meas.positions[None], meas.rotations[None], mask[None], 0)
+    batch = {"positions": pn, "rotations": rn, "mask": mn, "frame_valid": frame.valid,
+             "offset_t": off.means.float()[None], "offset_r": off.r.float()[None]}
+    state, theta, beta = None, [], []
+    with torch.no_grad():
+        for t in range(pn.shape[1]):
+            b = {k: (v if k.startswith("offset") else v[:, t:t + 1]) for k, v in batch.items()}
+            out = est(b, state)
+            state = out["state"]
+            theta.append(out["theta"][0, 0])
+            beta.append(out["beta"][0, 0])
+    theta, beta = torch.stack(theta), torch.stack(beta)
+    torch.testing.assert_close(stacked(outs, "pose")[:, 1:].reshape(-1, 63), theta[:, 3:], atol=2e-5, rtol=0)
+    torch.testing.assert_close(stacked(outs, "betas"), beta, atol=2e-5, rtol=0)
+
+
+def test_two_stage_streaming_equals_run_offline():
+    est = tiny_two_stage()
+    meas = recording(60, seed=5)
+    mask = meas.mask.clone()
+    rng = np.random.default_rng(0)
+    mask[torch.as_tensor(rng.random(mask.shape) < 0.1)] = False
+    stamps = np.arange(60) / RATE
+    stamps[30:] += 1.0  # a gap: reset
+    meas = SensorMeasurements(meas.positions, meas.rotations, mask, meas.names)
+    kw = dict(shape_warmup_s=0.2, transition_frames=3)
+    outs = stream(StreamingEstimator(est, **kw), frames_of(meas, stamps))
+    res = StreamingEstimator(est, **kw).run_offline(meas, stamps, chunk=16)
+    assert [o.valid for o in outs] == res.valid.tolist()
+    assert_outputs_close(outs, res, atol=3e-5)
+
+
+def test_bidirectional_mapper_and_single_stages_cannot_stream():
+    torch.manual_seed(0)
+    cfg = ModelConfig(kind="two_stage", sensors="12", stages={"mapper": dict(MAPPER, causal=False), "ik": IK})
+    with pytest.raises(InputError, match="bidirectional"):
+        StreamingEstimator(build_estimator(cfg).eval())
+    with pytest.raises(InputError, match="one stage of the two-stage"):
+        StreamingEstimator(build_estimator(ModelConfig(**MAPPER)).eval())
+
+
+def test_fallback_takes_over_while_sensors_are_missing_with_a_bounded_hand_over():
+    primary = tiny_estimator("12", seed=2)
+    two = tiny_two_stage(seed=4)
+    meas = recording(60, seed=13)
+    mask = meas.mask.clone()
+    mask[20:35, 7] = False
+    n = 4
+    fb = TwoStageFallback(two, transition_frames=0)
+    se = StreamingEstimator(primary, fallback=fb, transition_frames=n)
+    outs = stream(se, frames_of(meas, mask=mask))
+    paths = [o.path for o in outs]
+    assert paths[19] == "lgd_rnn" and paths[20:23] == ["blend"] * 3 and paths[23:35] == ["fallback"] * 12
+    assert paths[35:38] == ["blend"] * 3 and paths[38] == "lgd_rnn"
+    assert se.stats.fallback_frames == 15 and fb.stream.stats.frames == 60  # observed every frame
+    # the fallback's frames are the two-stage stream's own estimates (warm state from frame 0)
+    alone = stream(StreamingEstimator(two, transition_frames=0), frames_of(meas, mask=mask))
+    assert_outputs_close(outs[25:35], alone[25:35], atol=1e-6)
+    # hand-over: the first frame moves 1/n of the way from the last output to the new path (docs/two-stage.md)
+    raw = stream(StreamingEstimator(primary, fallback=TwoStageFallback(two, transition_frames=0),
+                                    transition_frames=0), frames_of(meas, mask=mask))
+    # (per joint: slerp of the local rotations, so the angle moved is 1/n of the angular gap; the
+    # translation and the shape move 1/n of their gaps)
+    rot = lambda o: axis_angle_to_matrix(o.pose)  # noqa: E731
+    gap = geodesic_angle(rot(raw[20]), rot(outs[19]))
+    step = geodesic_angle(rot(outs[20]), rot(outs[19]))
+    assert float(gap.max()) > 1e-2
+    torch.testing.assert_close(step, gap / n, atol=1e-4, rtol=1e-3)
+    gap_t = float((raw[20].trans - outs[19].trans).norm())
+    assert float((outs[20].trans - outs[19].trans).norm()) == pytest.approx(gap_t / n, rel=1e-4)
+
+
+def test_random_masks_with_the_fallback_never_give_nan():
+    primary = tiny_estimator("12", seed=2)
+    se = StreamingEstimator(primary, fallback=TwoStageFallback(tiny_two_stage(seed=4)))
+    meas = recording(50, seed=9)
+    rng = np.random.default_rng(1)
+    mask = torch.as_tensor(rng.random((50, 12)) > 0.3)
+    pos = torch.where(mask[..., None], meas.positions, torch.full_like(meas.positions, float("nan")))
+    outs = stream(se, frames_of(SensorMeasurements(pos, meas.rotations, mask, meas.names)))
+    for o in outs:
+        for k in ("pose", "betas", "joints", "joint_orientations", "trans"):
+            assert bool(torch.isfinite(getattr(o, k)).all()), (o.reason, k)
+    assert se.stats.fallback_frames > 0
+
+
+def test_fallback_model_must_be_two_stage():
+    with pytest.raises(InputError, match="not a two_stage"):
+        TwoStageFallback(tiny_estimator("12"))
+
+
+def test_eval_runs_a_two_stage_checkpoint(tmp_path):
+    from empose_core.cli.main import main
+    from empose_core.evaluate.protocol import evaluate
+
+    save_checkpoint(tmp_path / "ts", tiny_two_stage())
+    data = tmp_path / "data"
+    assert main(["simulate", "--out", str(data), "--subjects", "1", "--seed", "3", "--actions", "walking",
+                 "--minutes-per-action", "0.07", "--quiet"]) == 0
+    res = evaluate(data, [str(tmp_path / "ts")], protocol="deploy")
+    r = next(iter(res.values()))
+    assert r.model["kind"] == "two_stage" and np.isfinite(r.pooled().mpjpe_mm).all()

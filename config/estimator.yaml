@@ -11,6 +11,8 @@ empose_estimator:
     model: ''
     # The subject's EM-POSE <subject>_offsets.npz ('' = sensors on the skin).
     calibration: ''
+    # A two-stage denoiser checkpoint (e.g. two_stage_12) that takes over, cross-faded, while one of the model's sensors is missing ('' = off).
+    fallback_model: ''
     # Sensor order of incoming frames ('12', '6' or names); '' = the names carried by each TrackerArray.
     sensors: ''
     # Torch device of the model ('cpu', 'cuda', 'cuda:1').

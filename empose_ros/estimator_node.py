@@ -120,10 +120,15 @@ def make_estimator(p: EstimatorParams) -> Any:
     if not p.model:
         raise InputError("parameter 'model': required; give a checkpoint directory, an 'empose train' run "
                          "directory or a shipped checkpoint name (e.g. model:=runs/lgd_rnn_12)")
-    return StreamingEstimator(p.model, calibration=p.calibration or None, sensors=p.sensors or None,
-                              device=p.device, threads=p.threads, shape_warmup_s=p.shape_warmup_s,
-                              reset_gap_s=p.reset_gap_s, transition_frames=p.transition_frames,
-                              bad_reading=p.bad_reading)
+    kw = dict(calibration=p.calibration or None, sensors=p.sensors or None, device=p.device, threads=p.threads,
+              shape_warmup_s=p.shape_warmup_s, reset_gap_s=p.reset_gap_s, bad_reading=p.bad_reading)
+    fallback = None
+    if p.fallback_model:
+        from empose_core.streaming.two_stage import TwoStageFallback
+
+        # the fade happens once, in the primary stream
+        fallback = TwoStageFallback(p.fallback_model, transition_frames=0, **kw)
+    return StreamingEstimator(p.model, transition_frames=p.transition_frames, fallback=fallback, **kw)
 
 
 class _Window:

@@ -371,6 +371,8 @@ class EstimatorParams:
     model: str = param("", "Checkpoint: a directory, an 'empose train' run directory, or a shipped "
                        "checkpoint name (required).")
     calibration: str = param("", "The subject's EM-POSE <subject>_offsets.npz ('' = sensors on the skin).")
+    fallback_model: str = param("", "A two-stage denoiser checkpoint (e.g. two_stage_12) that takes over, "
+                                "cross-faded, while one of the model's sensors is missing ('' = off).")
     sensors: str = param("", "Sensor order of incoming frames ('12', '6' or names); '' = the names carried by "
                          "each TrackerArray.")
     device: str = param("cpu", "Torch device of the model ('cpu', 'cuda', 'cuda:1').")

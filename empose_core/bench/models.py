@@ -42,7 +42,7 @@ from torch import nn
 
 from empose_core.errors import InputError
 
-DEFAULT_MODELS: tuple[str, ...] = ("lgd_rnn_6", "lgd_rnn_12")
+DEFAULT_MODELS: tuple[str, ...] = ("lgd_rnn_6", "lgd_rnn_12", "two_stage_12")
 REFERENCE_CHUNK = 256
 RATE_HZ = 120.0
 
@@ -61,6 +61,15 @@ def resolve_model(spec: str):
         return est, "trained checkpoint", str(info.get("path", spec))
     from empose_core.train.trainer import config_names, load_experiment_config
 
+    if f"{spec}_mapper" in config_names() and f"{spec}_ik" in config_names():  # an untrained two-stage model
+        from empose_core.config import to_dict
+        from empose_core.models import ModelConfig
+
+        m, i = (load_experiment_config(f"{spec}_{s}").model for s in ("mapper", "ik"))
+        torch.manual_seed(0)
+        cfg = ModelConfig(kind="two_stage", sensors=m.sensors, normalisation=m.normalisation,
+                          stages={"mapper": to_dict(m), "ik": to_dict(i)})
+        return build_estimator(cfg).eval(), "untrained weights: timing only", f"configs {spec}_mapper + {spec}_ik"
     try:
         cfg = load_experiment_config(spec)
     except Exception as exc:  # noqa: BLE001 - report what the user can pass instead
@@ -137,6 +146,7 @@ def reference_style_estimator(estimator):
     ref.load_state_dict(estimator.state_dict())
     ref.eval()
     object.__setattr__(ref, "renderer", FullMeshRenderer(ref))
+    object.__setattr__(ref, "reference_style", True)  # two-stage IK: full-mesh forward in every LGD step
     return ref
 
 
@@ -285,7 +295,7 @@ def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, of
         measured = _reset_peak_rss()
         row: dict[str, Any] = {"model": spec, "weights": label, "source": source, "kind": est.cfg.kind,
                                "sensors": est.cfg.sensors, "lgd_iterations": est.cfg.num_iterations if est.cfg.is_lgd
-                               else None, "parameters": est.num_parameters, "stream": {}, "offline": {}}
+                               else (est.cfg.ik_config.num_iterations if est.cfg.kind == "two_stage" else None), "parameters": est.num_parameters, "stream": {}, "offline": {}}
         for nt in threads:
             row["stream"][str(nt)] = bench_stream(est, meas, stamps, frames, nt)
         off = meas.frames(0, offline_frames)

@@ -128,8 +128,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="device for the train suite: auto, cpu, cuda (default: auto)")
     p.add_argument("--models", default=None, metavar="A,B",
                    help="models suite: comma-separated shipped checkpoint names, checkpoint directories or "
-                        "experiment configs (untrained: timing only) (default: lgd_rnn_6,lgd_rnn_12, each the "
-                        "shipped checkpoint of that name if there is one, plus any other shipped checkpoint)")
+                        "experiment configs (untrained: timing only) (default: lgd_rnn_6,lgd_rnn_12,two_stage_12, "
+                        "each the shipped checkpoint of that name if there is one, plus any other shipped checkpoint)")
     p.add_argument("--frames", type=_positive_int, default=2000, metavar="N",
                    help="models suite: streamed frames per latency number (default: 2000)")
     p.add_argument("--offline-frames", type=_positive_int, default=10000, metavar="N",

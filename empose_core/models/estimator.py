@@ -274,13 +274,16 @@ class Estimator(nn.Module):
                                         off_t, off_r)
         return p, r, j, pv.reshape(n, t, 3)
 
-    def _forward_ik(self, batch: dict[str, torch.Tensor]) -> dict[str, Any]:
+    def _joint_renderer(self):
         from empose_core.models.two_stage import JointRenderer
 
+        return JointRenderer(self.body_model, full_mesh=getattr(self, "reference_style", False))
+
+    def _forward_ik(self, batch: dict[str, torch.Tensor]) -> dict[str, Any]:
         inp = self.prepare_ik(batch)
         n, t = inp["x"].shape[:2]
         net = self._parallel if (self.training and self._parallel is not None) else self.net
-        out = net(inp["x"], inp["positions"], inp["rotations"], inp["mask"], JointRenderer(self.body_model),
+        out = net(inp["x"], inp["positions"], inp["rotations"], inp["mask"], self._joint_renderer(),
                   frame_mask=inp["frame_valid"])
         history = [self._entry(h, n, t) for h in out["history"]]
         theta, beta = out["theta"], out["beta"]
@@ -294,12 +297,12 @@ class Estimator(nn.Module):
     def _forward_two_stage(self, net, inp: dict[str, torch.Tensor], state, render, n: int, t: int) -> dict[str, Any]:
         """Joint mapper on the sensors, then the LGD IK on its joints; the returned ``history`` holds
         one entry with the sensors rendered from the final estimate (for residuals and confidence)."""
-        from empose_core.models.two_stage import NUM_JOINTS, JointRenderer, joint_inputs_features
+        from empose_core.models.two_stage import NUM_JOINTS, joint_inputs_features
 
         m = net.mapper(inp["x"], state=state, frame_mask=inp["frame_valid"])
         mj, mr = m["joints"], m["joint_rotations"]
         mask = torch.ones(n, t, NUM_JOINTS, dtype=torch.bool, device=mj.device)
-        out = net.ik(joint_inputs_features(mj, mr), mj, mr, mask, JointRenderer(self.body_model),
+        out = net.ik(joint_inputs_features(mj, mr), mj, mr, mask, self._joint_renderer(),
                      frame_mask=inp["frame_valid"])
         theta, beta = out["theta"].detach(), out["beta"].detach()
         p, r, j, pv = self._final_sensors(theta, beta, inp, n, t)

@@ -96,11 +96,13 @@ class JointRenderer:
     the IK's renderer (forward kinematics with trans = 0, no mesh), in the :class:`LGDModel`
     renderer signature (the third output is the joints again)."""
 
-    def __init__(self, body_model):
+    def __init__(self, body_model, full_mesh: bool = False):
         self.body_model = body_model
+        self.full_mesh = full_mesh  # the reference way (benchmarks): a full mesh forward for the joints
 
     def __call__(self, theta: torch.Tensor, beta: torch.Tensor):
-        out = self.body_model.forward_joints(theta.reshape(-1, NUM_JOINTS, 3), beta)
+        bm = self.body_model
+        out = (bm if self.full_mesh else bm.forward_joints)(theta.reshape(-1, NUM_JOINTS, 3), beta)
         j = out.joints[:, :NUM_JOINTS]
         return j, out.joint_rotations[:, :NUM_JOINTS], j
 

@@ -374,7 +374,8 @@ def test_make_results_writes_tables_and_plots_and_skips_missing_models(work, tmp
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     out = tmp_path / "docs" / "results.md"
-    rc = mod.main([str(work["paper12"]), "no_such_model", "--data", str(work["data"]), "--out", str(out)])
+    rc = mod.main([str(work["paper12"]), "no_such_model", "--data", str(work["data"]), "--out", str(out),
+                   "--protocols", "paper,deploy"])
     err = capsys.readouterr().err
     assert rc == 0, err
     assert "skipping model 'no_such_model'" in err

@@ -28,6 +28,14 @@ examples:
   empose eval --data test_set --model runs/lgd6 --protocol deploy --json
   empose eval --data test_set --model runs/a --model runs/b --model runs/c --plots plots/   # Table 2/7 style
   empose eval --data test_set --model runs/lgd12 --split miss --csv miss.csv
+  empose eval --data test_set --model lbfgs_12 --protocol deploy --frame-stride 20   # optimisation baseline
+
+optimisation baselines (no checkpoint; per-frame LBFGS with the shipped pose prior, built with the
+normalisation of --protocol):
+  lbfgs_6    6 sensors      lbfgs_12   12 sensors
+  About 0.15 s of CPU per frame: use --frame-stride N (the baseline then computes only every N-th
+  frame, each warm-started from the previous computed one; learned models still run on every frame
+  and only their metrics use every N-th frame) and/or --max-frames N. No jitter with a stride.
 
 Exit code 2 with a one-line message for bad input (no sequences, mixed sensor sets, unknown model,
 offsets of another subject, data lacking the model's sensors)."""
@@ -35,7 +43,7 @@ offsets of another subject, data lacking the model's sensors)."""
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     from empose_core.evaluate.metrics import SPLITS
-    from empose_core.evaluate.protocol import DEFAULT_CHUNK, PROTOCOLS
+    from empose_core.evaluate.protocol import DEFAULT_CHUNK, OPTIMISATION_MODELS, PROTOCOLS
 
     p = subparsers.add_parser(
         "eval", help="evaluate models on EM-POSE-format sequences (MPJPE, PA-MPJPE, MPJAE, jitter)",
@@ -45,8 +53,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, metavar="DIR", help="EM-POSE-format folder (*_clean.npz files)")
     p.add_argument("--model", dest="models", action="append", required=True, metavar="NAME|CKPT",
-                   help="a shipped model name, a checkpoint directory or an 'empose train' run directory; "
-                        "repeat to compare several models in one table")
+                   help="a shipped model name, a checkpoint directory, an 'empose train' run directory or an "
+                        f"optimisation baseline ({', '.join(OPTIMISATION_MODELS)}); repeat to compare several "
+                        "models in one table")
     p.add_argument("--protocol", choices=PROTOCOLS, default="paper", help="evaluation protocol (default paper)")
     p.add_argument("--cross-subject", action="store_true", help="evaluate DIR/hold_out/ instead of DIR")
     p.add_argument("--split", choices=SPLITS, default=None,
@@ -57,6 +66,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--plot-sequence", metavar="ID", help="sequence of the over-time plot (default: the first)")
     p.add_argument("--chunk", type=int, default=DEFAULT_CHUNK, metavar="N",
                    help=f"chunk length in frames for chunked models (default {DEFAULT_CHUNK}, the reference)")
+    p.add_argument("--frame-stride", type=int, default=1, metavar="N",
+                   help="evaluate every N-th frame of each sequence (default 1); the optimisation baseline "
+                        "computes only those frames, learned models run on all and subsample the metrics")
+    p.add_argument("--max-frames", type=int, default=None, metavar="N",
+                   help="evaluate only the first N frames of each sequence (default: whole sequences)")
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--offsets", metavar="FILE",
                    help="a <subject>_offsets.npz given to the model instead of each sequence's own offsets")
@@ -76,8 +90,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _model_line(r: Any) -> str:
     m = r.model
-    return (f"model {r.label}: {m['kind']}, {m['sensors']} sensors, trained with {m['normalisation']} "
-            f"normalisation, {m['parameters']:,} parameters ({r.checkpoint})")
+    if m["kind"] == "optimisation":
+        line = (f"model {r.label}: optimisation baseline (per-frame LBFGS), {m['sensors']} sensors, "
+                f"{m['normalisation']} normalisation, no weights ({r.checkpoint or 'built in'})")
+    else:
+        line = (f"model {r.label}: {m['kind']}, {m['sensors']} sensors, trained with {m['normalisation']} "
+                f"normalisation, {m['parameters']:,} parameters ({r.checkpoint})")
+    return line + f"; ran on {r.computed_frames:,} frames"
 
 
 def _splits_table(rows: dict[str, Any]) -> str:
@@ -108,6 +127,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.chunk < 1:
         raise InputError(f"--chunk must be a positive number of frames, got {args.chunk}")
+    if args.frame_stride < 1:
+        raise InputError(f"--frame-stride must be a positive number of frames, got {args.frame_stride}")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError(f"--max-frames must be a positive number of frames, got {args.max_frames}")
     if args.fps is not None and not args.fps > 0:
         raise InputError(f"--fps must be positive, got {args.fps}")
     if args.pelvis_aware and args.protocol != "paper":
@@ -137,7 +160,8 @@ def run(args: argparse.Namespace) -> int:
             results = evaluate(args.data, args.models, protocol=args.protocol, cross_subject=args.cross_subject,
                                chunk=args.chunk, offsets=args.offsets, force=args.force,
                                pelvis_aware=args.pelvis_aware, device=args.device, batch=not args.no_batch,
-                               fps=args.fps, progress=progress, on_start=on_start, num_threads=args.threads)
+                               fps=args.fps, progress=progress, on_start=on_start, num_threads=args.threads,
+                               frame_stride=args.frame_stride, max_frames=args.max_frames)
         finally:
             if bar is not None:
                 bar.close()
@@ -169,8 +193,13 @@ def run(args: argparse.Namespace) -> int:
     first = next(iter(results.values()))
     n_seq = len(first.sequences)
     n_frames = sum(s.num_frames for s in first.sequences)
-    print(f"empose eval: protocol {args.protocol}, data {first.data} ({n_seq} sequences, {n_frames} frames), "
-          f"split {split}" + (f", chunk {args.chunk}" if first.chunked else ""))
+    print(f"empose eval: protocol {args.protocol}, data {first.data} ({n_seq} sequences, {n_frames} frames"
+          + (f", the first {args.max_frames} of each" if args.max_frames is not None else "") + f"), split {split}"
+          + (f", chunk {args.chunk}" if first.chunked else ""))
+    if args.frame_stride > 1:
+        n = args.frame_stride
+        print(f"frame stride {n}: the metrics use frames 0, {n}, {2 * n}, ... of each sequence only (no jitter); "
+              "the optimisation baseline computed only those frames, warm-started from the previous computed one")
     for r in results.values():
         print(_model_line(r))
     print()

@@ -54,11 +54,20 @@ Decisions (documented in docs/evaluation.md):
   kind outside :data:`BATCH_INDEPENDENT_KINDS`.
 * Any object with the :class:`~empose_core.models.estimator.Estimator` interface (``cfg.kind``,
   ``cfg.sensors``, ``cfg.normalisation``, ``active``, ``body_model``, ``num_parameters``,
-  ``forward(batch, state)``) can be evaluated with :func:`evaluate_model`, e.g. the optimisation
-  baseline (``empose_core.models.optimisation``); ``empose eval`` itself loads checkpoints.
+  ``forward(batch, state)``) can be evaluated with :func:`evaluate_model`. :func:`load_model` (and so
+  ``empose eval --model``) also knows the built-in optimisation baselines :data:`OPTIMISATION_MODELS`
+  (``lbfgs_6``, ``lbfgs_12``), built with the normalisation of the protocol they are evaluated under.
+* ``frame_stride`` N > 1: the metrics use only every N-th frame (frame index ``f % N == 0``) of each
+  sequence. Kinds in :data:`STRIDED_KINDS` (the optimisation baseline) are *run* only on those
+  frames, as a sequence of their own (each computed frame warm-started from the previous computed
+  one; chunk boundaries at the same original frames); every other kind runs on all frames as
+  usual and only its metrics are subsampled. Jitter needs consecutive frames and is not computed
+  with a stride. ``max_frames``: each sequence is cut to its first frames before anything runs.
 """
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 import time
 import warnings
@@ -87,7 +96,7 @@ __all__ = [
     "PROTOCOLS", "DEFAULT_SPLIT", "DEFAULT_CHUNK", "BATCH_INDEPENDENT_KINDS", "sensor_columns", "load_sequences", "present_sensors",
     "check_model_sensors", "PreparedSequence", "prepare_sequence", "is_chunked", "predict",
     "SequenceEvaluation", "ModelEvaluation", "evaluate_model", "load_model", "model_label",
-    "load_offsets_override", "evaluate",
+    "load_offsets_override", "evaluate", "OPTIMISATION_MODELS", "STRIDED_KINDS", "stride_mask", "computes_strided",
 ]
 
 PROTOCOLS: tuple[str, ...] = ("paper", "deploy")
@@ -97,6 +106,27 @@ DEFAULT_SPLIT: dict[str, str] = {"paper": "avail", "deploy": "all"}
 DEFAULT_CHUNK = 256
 
 _ROOT_INDEX = sensor_names_root_index(SENSOR_SET_12.names)
+
+#: Built-in ``--model`` names of the optimisation baseline (per-frame LBFGS with the shipped pose
+#: prior, ``empose_core.models.optimisation``) -> its sensor set. No checkpoint: it is built with the
+#: default settings and the normalisation of the evaluation protocol.
+OPTIMISATION_MODELS: dict[str, str] = {"lbfgs_6": "6", "lbfgs_12": "12"}
+#: Kinds that compute only the evaluated frames under a ``frame_stride`` (per-frame fits, where the
+#: cost is per computed frame); the other kinds always run on every frame.
+STRIDED_KINDS: tuple[str, ...] = ("optimisation",)
+
+
+def _check_count(value: Any, name: str, allow_none: bool = False) -> None:
+    if value is None and allow_none:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise InputError(f"{name}: must be a positive integer, got {value!r}")
+
+
+def stride_mask(num_frames: int, frame_stride: int) -> torch.Tensor:
+    """``(num_frames,)`` bool: the frames a ``frame_stride`` evaluates (index ``f % frame_stride == 0``)."""
+    _check_count(frame_stride, "frame_stride")
+    return torch.arange(num_frames) % frame_stride == 0
 
 
 def _check_protocol(protocol: str) -> None:
@@ -246,6 +276,13 @@ class PreparedSequence:
         return int(self.gt_pose.shape[0])
 
 
+def _frames_of(p: PreparedSequence, index: slice | torch.Tensor) -> PreparedSequence:
+    """The same sequence restricted to ``index`` (a slice or index tensor over frames)."""
+    return dataclasses.replace(p, positions=p.positions[index], rotations=p.rotations[index], mask=p.mask[index],
+                               sensor_mask=p.sensor_mask[index], frame_valid=p.frame_valid[index],
+                               gt_pose=p.gt_pose[index])
+
+
 def load_offsets_override(path: str | os.PathLike) -> SubjectOffsets:
     """Read an ``--offsets`` file (``<subject>_offsets.npz``, all 12 sensors in the reference order)."""
     off = read_offsets(path)
@@ -322,11 +359,28 @@ def _bidirectional(cfg) -> bool:
 #: Kinds whose outputs for one sequence do not depend on the other sequences of a batch (so
 #: batching equal chunk positions changes nothing); anything else (e.g. the optimisation baseline,
 #: whose LBFGS shares one line search over a batch) runs one sequence at a time.
-BATCH_INDEPENDENT_KINDS: tuple[str, ...] = ("lgd_rnn", "lgd", "birnn", "resnet")
+BATCH_INDEPENDENT_KINDS: tuple[str, ...] = ("lgd_rnn", "lgd", "birnn", "resnet", "two_stage")
 
 
 def _batchable(cfg) -> bool:
     return getattr(cfg, "kind", None) in BATCH_INDEPENDENT_KINDS and not _bidirectional(cfg)
+
+
+def computes_strided(cfg, frame_stride: int) -> bool:
+    """Whether a model of config ``cfg`` runs only on every ``frame_stride``-th frame (:data:`STRIDED_KINDS`)."""
+    return frame_stride > 1 and getattr(cfg, "kind", None) in STRIDED_KINDS
+
+
+def _strided_ranges(num_frames: int, frame_stride: int, chunk: int, chunked: bool) -> list[tuple[int, int]]:
+    """Chunk ranges over the computed frames ``0, N, 2N, ...`` of a ``num_frames`` sequence: computed
+    frame j (original frame ``j * N``) is in chunk ``j * N // chunk``, so the chunk boundaries fall at
+    the same original frames as without a stride."""
+    n_sub = math.ceil(num_frames / frame_stride)
+    if not chunked:
+        return [(0, n_sub)]
+    bounds = sorted({min(n_sub, math.ceil(k * chunk / frame_stride)) for k in range(math.ceil(num_frames / chunk))}
+                    | {n_sub})
+    return [(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
 def is_chunked(cfg, protocol: str) -> bool:
@@ -375,8 +429,8 @@ def _run_chunk(estimator, seqs: Sequence[PreparedSequence], ranges: Sequence[tup
 
 
 def predict(estimator, seqs: Sequence[PreparedSequence], chunk: int = DEFAULT_CHUNK, protocol: str = "paper",
-            batch: bool = True, progress: Callable[[PreparedSequence], None] | None = None
-            ) -> list[tuple[torch.Tensor, torch.Tensor]]:
+            batch: bool = True, progress: Callable[[PreparedSequence], None] | None = None,
+            frame_stride: int = 1) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Run ``estimator`` over prepared sequences.
 
     Chunked models (:func:`is_chunked`) see ``chunk``-frame chunks with the recurrent state carried
@@ -391,42 +445,58 @@ def predict(estimator, seqs: Sequence[PreparedSequence], chunk: int = DEFAULT_CH
             :data:`BATCH_INDEPENDENT_KINDS` (not a bidirectional BiRNN), the others always run one
             sequence at a time.
         progress: called with each sequence once its predictions are complete.
+        frame_stride: N > 1 runs kinds in :data:`STRIDED_KINDS` only on frames ``0, N, 2N, ...`` (a
+            sequence of its own, warm-started frame to frame, chunk boundaries at the same original
+            frames); the other kinds ignore it (their metrics are subsampled by the caller).
 
     Returns:
         per sequence ``(theta (F, 66), beta (F, 10))`` float32 CPU: axis-angle [root in the normalised
-        frame | 21 body joints] (rad) and the per-frame predicted shape.
+        frame | 21 body joints] (rad) and the per-frame predicted shape. With a computed stride, frame f
+        holds the result of the computed frame ``f - f % N`` (only those frames are meaningful).
     """
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
         raise InputError(f"chunk: must be a positive number of frames, got {chunk!r}")
+    _check_count(frame_stride, "frame_stride")
     cfg = estimator.cfg
     chunked = is_chunked(cfg, protocol)
+    strided = computes_strided(cfg, frame_stride)
+    originals = list(seqs)
+    if strided:
+        seqs = [_frames_of(s, slice(None, None, frame_stride)) for s in originals]
     estimator.eval()
     device = estimator.body_model.device  # every model kind renders with its body model
     results: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * len(seqs)
     parts: list[tuple[list[torch.Tensor], list[torch.Tensor]]] = [([], []) for _ in seqs]
 
-    def ranges_of(s: PreparedSequence) -> list[tuple[int, int]]:
-        return chunk_ranges(s.num_frames, chunk) if chunked else [(0, s.num_frames)]
+    def ranges_of(i: int) -> list[tuple[int, int]]:
+        n = originals[i].num_frames
+        if strided:
+            return _strided_ranges(n, frame_stride, chunk, chunked)
+        return chunk_ranges(n, chunk) if chunked else [(0, n)]
 
     def finish(i: int) -> None:
         th, be = parts[i]
-        results[i] = (torch.cat(th, 0), torch.cat(be, 0))
+        theta, beta = torch.cat(th, 0), torch.cat(be, 0)
+        if strided:  # back to every frame: each holds its computed frame's result
+            hold = torch.arange(originals[i].num_frames) // frame_stride
+            theta, beta = theta[hold], beta[hold]
+        results[i] = (theta, beta)
         parts[i] = ([], [])
         if progress is not None:
-            progress(seqs[i])
+            progress(originals[i])
 
     with torch.no_grad():
         if not batch or not _batchable(cfg):
             for i, s in enumerate(seqs):
                 state = None
-                for a, b in ranges_of(s):
+                for a, b in ranges_of(i):
                     th, be, state = _run_chunk(estimator, [s], [(a, b)], state, device)
                     parts[i][0].append(th[0, : b - a])
                     parts[i][1].append(be[0, : b - a])
                 finish(i)
         else:
-            order = sorted(range(len(seqs)), key=lambda i: -len(ranges_of(seqs[i])))
-            all_ranges = {i: ranges_of(seqs[i]) for i in order}
+            order = sorted(range(len(seqs)), key=lambda i: -len(ranges_of(i)))
+            all_ranges = {i: ranges_of(i) for i in order}
             state = None
             k = 0
             while True:
@@ -507,6 +577,10 @@ class ModelEvaluation:
         sequences: one :class:`SequenceEvaluation` per sequence, in file order.
         warnings: what was warned about (also emitted with ``warnings.warn``).
         seconds: wall time of the run (inference + metrics).
+        frame_stride: the metrics use every ``frame_stride``-th frame of each sequence.
+        max_frames: each sequence was cut to its first ``max_frames`` frames (None: whole sequences).
+        computed_frames: frames the model was run on, over all sequences (fewer than the frames with a
+            computed stride, :data:`STRIDED_KINDS`).
     """
 
     label: str
@@ -520,6 +594,9 @@ class ModelEvaluation:
     sequences: list[SequenceEvaluation]
     warnings: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    frame_stride: int = 1
+    max_frames: int | None = None
+    computed_frames: int = 0
 
     def table(self, split: str | None = None) -> MetricsTable:
         """Per-sequence table (reference README layout) plus the pooled overall row for ``split``
@@ -568,6 +645,8 @@ class ModelEvaluation:
             "chunk": self.chunk if self.chunked else None, "split_sensors": list(self.split_sensors),
             "no_reference_frames": int(sum(int((~s.frame_valid).sum()) for s in self.sequences)),
             "nan_readings": int(sum(s.num_nan_readings for s in self.sequences)),
+            "frame_stride": int(self.frame_stride), "max_frames": self.max_frames,
+            "computed_frames": int(self.computed_frames),
             "warnings": list(self.warnings), "seconds": round(self.seconds, 3),
         })
         return d
@@ -586,7 +665,8 @@ def evaluate_model(estimator, sequences: Sequence[EmposeSequence], *, label: str
                    protocol: str = "paper", chunk: int = DEFAULT_CHUNK, offsets: SubjectOffsets | None = None,
                    force: bool = False, pelvis_aware: bool = False, batch: bool = True, fps: float | None = None,
                    progress: Callable[[PreparedSequence], None] | None = None, checkpoint: str | None = None,
-                   data: str | None = None) -> ModelEvaluation:
+                   data: str | None = None, frame_stride: int = 1, max_frames: int | None = None
+                   ) -> ModelEvaluation:
     """Evaluate one estimator on sequences under ``protocol`` (see the module docstring).
 
     Args:
@@ -601,14 +681,20 @@ def evaluate_model(estimator, sequences: Sequence[EmposeSequence], *, label: str
         fps: jitter frame rate override (Hz).
         progress: called once per sequence when its predictions are done.
         checkpoint, data: recorded in the result.
+        frame_stride: evaluate every N-th frame of each sequence (module docstring: the optimisation
+            baseline then computes only those frames; no jitter with N > 1).
+        max_frames: cut each sequence to its first ``max_frames`` frames before running (None: all).
 
     Returns:
         :class:`ModelEvaluation` with the errors of every split.
 
     Raises:
-        InputError: unknown protocol, data lacking the model's sensors, offsets of another subject.
+        InputError: unknown protocol, data lacking the model's sensors, offsets of another subject, a
+            non-positive ``frame_stride`` / ``max_frames``.
     """
     _check_protocol(protocol)
+    _check_count(frame_stride, "frame_stride")
+    _check_count(max_frames, "max_frames", allow_none=True)
     t0 = time.perf_counter()
     seqs = list(sequences)
     if not seqs:
@@ -633,15 +719,22 @@ def evaluate_model(estimator, sequences: Sequence[EmposeSequence], *, label: str
     body_model = estimator.body_model
     prepared = [prepare_sequence(s, protocol, offsets=offsets, force=force, pelvis_aware=pelvis_aware,
                                  body_model=body_model, fps=fps) for s in seqs]
-    preds = predict(estimator, prepared, chunk=chunk, protocol=protocol, batch=batch, progress=progress)
+    if max_frames is not None:
+        prepared = [_frames_of(p, slice(0, max_frames)) for p in prepared]
+    preds = predict(estimator, prepared, chunk=chunk, protocol=protocol, batch=batch, progress=progress,
+                    frame_stride=frame_stride)
+    strided = computes_strided(cfg, frame_stride)
+    computed = sum(math.ceil(p.num_frames / frame_stride) if strided else p.num_frames for p in prepared)
     out: list[SequenceEvaluation] = []
     for p, (theta, beta) in zip(prepared, preds):
         betas = beta[:1].expand_as(beta) if protocol == "paper" else beta
         sm = p.sensor_mask[:, split_idx]
+        keep = p.frame_valid & stride_mask(p.num_frames, frame_stride)
         errors = {}
         for split in SPLITS:
-            fm = frame_split_mask(sm, split) & p.frame_valid
-            errors[split] = pose_metrics(theta, betas, p.gt_pose, p.gt_betas, body_model, frame_mask=fm, fps=p.fps)
+            fm = frame_split_mask(sm, split) & keep
+            errors[split] = pose_metrics(theta, betas, p.gt_pose, p.gt_betas, body_model, frame_mask=fm,
+                                         fps=p.fps if frame_stride == 1 else None)
         out.append(SequenceEvaluation(
             id=p.id, subject=p.subject, action=p.action, canonical_action=p.canonical_action, errors=errors,
             missing=(~sm.all(-1)).numpy(), frame_valid=p.frame_valid.numpy(), theta=theta,
@@ -652,7 +745,8 @@ def evaluate_model(estimator, sequences: Sequence[EmposeSequence], *, label: str
     return ModelEvaluation(label=label, checkpoint=checkpoint, model=model_info, protocol=protocol, data=data,
                            chunk=chunk, chunked=is_chunked(cfg, protocol),
                            split_sensors=tuple(SENSOR_SET_12.names[i] for i in split_idx), sequences=out,
-                           warnings=msgs, seconds=time.perf_counter() - t0)
+                           warnings=msgs, seconds=time.perf_counter() - t0, frame_stride=frame_stride,
+                           max_frames=max_frames, computed_frames=computed)
 
 
 def model_label(name: str | os.PathLike) -> str:
@@ -664,24 +758,54 @@ def model_label(name: str | os.PathLike) -> str:
     return p.name or str(name)
 
 
-def load_model(name: str | os.PathLike, device: str | torch.device = "cpu"):
-    """``(estimator, info)`` for a ``--model`` argument (checkpoint directory, run directory or shipped
-    name). An unknown name raises ModelFileError listing the shipped models."""
+def load_model(name: str | os.PathLike, device: str | torch.device = "cpu", protocol: str = "deploy"):
+    """``(estimator, info)`` for a ``--model`` argument.
+
+    Args:
+        name: a checkpoint directory, an ``empose train`` run directory, a shipped checkpoint name, or
+            a built-in optimisation baseline of :data:`OPTIMISATION_MODELS` (``lbfgs_6``, ``lbfgs_12``;
+            an existing path of that name wins).
+        device: torch device.
+        protocol: the protocol the model will be evaluated under; the optimisation baseline is built
+            with that normalisation (``'paper'`` or ``'deploy'``); checkpoints ignore it.
+
+    Returns:
+        the estimator and an info dict (config.json's contents plus ``path``; for a baseline
+        ``{"path": None, "builtin": name, "model": {...settings}}``).
+
+    Raises:
+        ModelFileError: an unknown name (listing the shipped models and the baselines) or a bad checkpoint.
+        InputError: a bad device or protocol.
+    """
     from empose_core.models.checkpoint import SHIPPED_MODELS_DIR, load_checkpoint, shipped_checkpoints
 
     p = Path(name).expanduser()
-    if not p.exists() and not (SHIPPED_MODELS_DIR / str(name)).is_dir():
+    builtin = str(name) in OPTIMISATION_MODELS and not p.exists()
+    if not builtin and not p.exists() and not (SHIPPED_MODELS_DIR / str(name)).is_dir():
         shipped = shipped_checkpoints()
         raise ModelFileError(f"--model {str(name)!r}: no such checkpoint directory and no shipped model of that "
                              f"name; shipped models: {', '.join(shipped) if shipped else 'none'} (in "
-                             f"{SHIPPED_MODELS_DIR}); or pass a checkpoint or 'empose train' run directory")
+                             f"{SHIPPED_MODELS_DIR}); optimisation baselines: {', '.join(OPTIMISATION_MODELS)}; "
+                             "or pass a checkpoint or 'empose train' run directory")
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError) as exc:
         raise InputError(f"--device {device!r}: not a torch device ({exc})") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise InputError(f"--device {device}: CUDA is not available on this machine")
-    return load_checkpoint(name, device=dev)
+    if builtin:
+        from empose_core.models.optimisation import OptimisationConfig, build_optimisation_baseline
+
+        _check_protocol(protocol)
+        cfg = OptimisationConfig(sensors=OPTIMISATION_MODELS[str(name)], normalisation=protocol)
+        est = build_optimisation_baseline(cfg, device=dev)
+        return est, {"path": None, "builtin": str(name), "model": dataclasses.asdict(cfg)}
+    est, info = load_checkpoint(name, device=dev)
+    if not est.cfg.is_pose_model:
+        raise InputError(f"--model {str(name)!r}: a {est.cfg.kind} checkpoint is one stage of the two-stage "
+                         "denoiser, not a pose estimator; combine the stages first: empose model combine --mapper "
+                         "MAPPER --ik IK --out DIR, then evaluate DIR")
+    return est, info
 
 
 def evaluate(data: str | os.PathLike, models: Sequence[str | os.PathLike], *, protocol: str = "paper",
@@ -689,12 +813,14 @@ def evaluate(data: str | os.PathLike, models: Sequence[str | os.PathLike], *, pr
              force: bool = False, pelvis_aware: bool = False, device: str = "cpu", batch: bool = True,
              fps: float | None = None, progress: Callable[[PreparedSequence], None] | None = None,
              labels: Sequence[str] | None = None, on_start: Callable[[int], None] | None = None,
-             num_threads: int | None = 1) -> dict[str, ModelEvaluation]:
+             num_threads: int | None = 1, frame_stride: int = 1, max_frames: int | None = None
+             ) -> dict[str, ModelEvaluation]:
     """Evaluate several checkpoints on one data folder (what ``empose eval`` runs).
 
     Args:
         data: EM-POSE-format folder; ``cross_subject`` reads its ``hold_out/`` folder instead.
-        models: checkpoint directories, run directories or shipped names.
+        models: checkpoint directories, run directories, shipped names or the optimisation baselines
+            :data:`OPTIMISATION_MODELS` (built with the ``protocol``'s normalisation, :func:`load_model`).
         offsets: a ``<subject>_offsets.npz`` to give the models instead of each sequence's offsets.
         labels: table labels (default :func:`model_label`, made unique).
         on_start: called once with the number of (model, sequence) runs ahead, after the models and
@@ -704,6 +830,7 @@ def evaluate(data: str | os.PathLike, models: Sequence[str | os.PathLike], *, pr
             wait on each other (measured on the shared 2-core development machine, lgd_rnn_12 on
             7,293 frames: 7.5 s wall / 5.0 s CPU with 1 thread, 31 s / 22 s with 2). The numbers do not
             depend on it beyond float rounding.
+        frame_stride, max_frames: :func:`evaluate_model` (``--frame-stride``, ``--max-frames``).
         other arguments: :func:`evaluate_model`.
 
     Returns:
@@ -717,20 +844,22 @@ def evaluate(data: str | os.PathLike, models: Sequence[str | os.PathLike], *, pr
         raise InputError(f"--threads: must be a positive integer, got {num_threads!r}")
     if labels is not None and len(labels) != len(models):
         raise InputError(f"labels: {len(labels)} labels for {len(models)} models")
+    _check_count(frame_stride, "--frame-stride")
+    _check_count(max_frames, "--max-frames", allow_none=True)
     prev_threads = torch.get_num_threads()
     if num_threads is not None:
         torch.set_num_threads(num_threads)
     try:
         return _evaluate(data, models, protocol, cross_subject, chunk, offsets, force, pelvis_aware, device, batch,
-                         fps, progress, labels, on_start)
+                         fps, progress, labels, on_start, frame_stride, max_frames)
     finally:
         torch.set_num_threads(prev_threads)
 
 
 def _evaluate(data, models, protocol, cross_subject, chunk, offsets, force, pelvis_aware, device, batch, fps,
-              progress, labels, on_start) -> dict[str, ModelEvaluation]:
+              progress, labels, on_start, frame_stride, max_frames) -> dict[str, ModelEvaluation]:
     off = load_offsets_override(offsets) if offsets is not None else None
-    loaded = [(m, *load_model(m, device)) for m in models]  # fail on a bad name before reading data
+    loaded = [(m, *load_model(m, device, protocol=protocol)) for m in models]  # fail on a bad name before reading data
     seqs = load_sequences(data, cross_subject=cross_subject)
     where = str(Path(data) / HOLD_OUT_DIR) if cross_subject else str(data)
     if on_start is not None:
@@ -743,5 +872,6 @@ def _evaluate(data, models, protocol, cross_subject, chunk, offsets, force, pelv
             label, n = f"{base}#{n}", n + 1
         results[label] = evaluate_model(est, seqs, label=label, protocol=protocol, chunk=chunk, offsets=off,
                                         force=force, pelvis_aware=pelvis_aware, batch=batch, fps=fps,
-                                        progress=progress, checkpoint=info.get("path"), data=where)
+                                        progress=progress, checkpoint=info.get("path"), data=where,
+                                        frame_stride=frame_stride, max_frames=max_frames)
     return results

@@ -285,3 +285,31 @@ def test_eval_runs_a_two_stage_checkpoint(tmp_path):
     res = evaluate(data, [str(tmp_path / "ts")], protocol="deploy")
     r = next(iter(res.values()))
     assert r.model["kind"] == "two_stage" and np.isfinite(r.pooled().mpjpe_mm).all()
+    # batched chunks (the default) equal one sequence at a time
+    one = next(iter(evaluate(data, [str(tmp_path / "ts")], protocol="deploy", batch=False).values()))
+    np.testing.assert_allclose(one.pooled().mpjpe_mm, r.pooled().mpjpe_mm, atol=1e-3)
+    save_checkpoint(tmp_path / "m", build_estimator(ModelConfig(**MAPPER)))
+    with pytest.raises(InputError, match="one stage of the two-stage"):
+        evaluate(data, [str(tmp_path / "m")], protocol="deploy")
+
+
+def test_denoising_figure_draws_a_frame_with_a_missing_sensor(tmp_path):
+    from empose_core.cli.main import main
+    from empose_core.evaluate.protocol import evaluate
+    from empose_core.visualize.denoising import denoising_figure, pick_frame
+
+    save_checkpoint(tmp_path / "ts", tiny_two_stage())
+    save_checkpoint(tmp_path / "lgd", tiny_estimator("12"))
+    data = tmp_path / "data"
+    assert main(["simulate", "--out", str(data), "--subjects", "1", "--seed", "3", "--actions", "walking",
+                 "--minutes-per-action", "0.1", "--noise", "realistic_dropouts", "--quiet"]) == 0
+    res = evaluate(data, [str(tmp_path / "lgd"), str(tmp_path / "ts")], labels=["LGD RNN", "2-stage"],
+                   protocol="deploy")
+    seq, frame = pick_frame(res)
+    s = res["LGD RNN"].sequences[0]
+    assert s.missing[frame]
+    info = denoising_figure(res, data, tmp_path / "fig.png")
+    assert Path(info["path"]).stat().st_size > 5000 and info["missing"] and set(info["mpjpe_mm"]) == set(res)
+    assert (info["sequence"], info["frame"]) == (seq, frame)
+    with pytest.raises(InputError, match="at least two"):
+        pick_frame({"a": res["LGD RNN"]})

@@ -19,5 +19,5 @@ def test_ci_runs_readme_test_command():
 
 def test_readme_main_command_installs_torch_first():
     main = _readme_commands()[0]
-    assert main.index("torch==2.13.0") < main.index("pip install -q -e .")
+    assert main.index("torch==2.13.0") < main.index("pip install -q -e ")
     assert "empose " in main

@@ -230,3 +230,27 @@ def test_model_info_json(capsys):
     assert d["parameters"] == 5_721_250 and d["input_dim"] == 72 and d["kind"] == "lgd_rnn"
     assert main(["model", "info", "--config", "lgd_rnn_12", "--set", "model.use_mask=false"]) == 0
     assert "5,942,434" in capsys.readouterr().out
+
+
+def test_sigterm_stops_training_and_saves_the_last_checkpoint(tmp_path):
+    """A background job (SIGINT ignored) or a scheduler stops a run with SIGTERM: it must be resumable."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "empose_core.cli.main", "train", "--config", "lgd_rnn_6_smoke", "--out", str(out),
+           "--steps", "100000", "--set", "train.checkpoint_every=100000", "--set", "train.val_every=100000"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    deadline = time.monotonic() + 120
+    log = out / "log.csv"
+    while time.monotonic() < deadline and not (log.is_file() and len(log.read_text().splitlines()) > 2):
+        time.sleep(0.2)
+    assert log.is_file(), "training did not start"
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=120)[1]
+    assert proc.returncode != 0 and "interrupted at step" in err, err[-2000:]
+    step = json.loads((out / "checkpoints" / "last" / "config.json").read_text())["training"]["step"]
+    assert 0 < step < 100000

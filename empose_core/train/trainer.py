@@ -34,7 +34,9 @@ import csv
 import hashlib
 import math
 import random
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -332,6 +334,18 @@ def _tensorboard(out_dir: Path):
         return None
 
 
+def _interrupt_on_sigterm():
+    """SIGTERM (a scheduler, ``kill``, a background job whose SIGINT is ignored) stops training like
+    Ctrl-C: the last checkpoint is saved. Returns the previous handler (None off the main thread)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, handler)
+
+
 def validate(estimator: Estimator, batches: list[dict[str, torch.Tensor]], loss_cfg: LossConfig,
              device: torch.device) -> dict[str, float]:
     """Mean loss components over ``batches`` and the pooled MPJPE (mm, 20 joints) in eval mode.
@@ -500,6 +514,7 @@ def _train(cfg: ExperimentConfig, out_dir: Path, resume, log, ctx: DistContext) 
         set_rng_states(rank_rng, device)
     elif ctx.enabled:  # same init on every rank (seeded above); different dropout masks per rank
         torch.manual_seed(t.seed + 7919 * ctx.rank)
+    old_term = _interrupt_on_sigterm()
     try:
         while step < steps:
             batch = next(it)
@@ -559,6 +574,8 @@ def _train(cfg: ExperimentConfig, out_dir: Path, resume, log, ctx: DistContext) 
             save_last()
         raise
     finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
         if bar is not None:
             bar.close()
         if csv_log is not None:

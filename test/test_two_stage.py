@@ -309,7 +309,8 @@ def test_denoising_figure_draws_a_frame_with_a_missing_sensor(tmp_path):
     s = res["LGD RNN"].sequences[0]
     assert s.missing[frame]
     info = denoising_figure(res, data, tmp_path / "fig.png")
-    assert Path(info["path"]).stat().st_size > 5000 and info["missing"] and set(info["mpjpe_mm"]) == set(res)
+    assert Path(info["path"]).stat().st_size > 5000 and 1 <= len(info["missing"]) <= 2
+    assert set(info["mpjpe_mm"]) == set(res)
     assert (info["sequence"], info["frame"]) == (seq, frame)
     with pytest.raises(InputError, match="at least two"):
         pick_frame({"a": res["LGD RNN"]})

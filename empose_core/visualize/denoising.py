@@ -31,9 +31,14 @@ def _posed_joints(body_model, theta: torch.Tensor, betas: torch.Tensor) -> np.nd
 
 
 def pick_frame(results: Mapping[str, Any], sequence: str | None = None, baseline: str | None = None,
-               other: str | None = None) -> tuple[str, int]:
+               other: str | None = None, masks: Mapping[str, np.ndarray] | None = None,
+               max_missing: int = 2) -> tuple[str, int]:
     """``(sequence id, frame)``: the frame with a missing sensor where ``baseline``'s per-frame
     MPJPE exceeds ``other``'s the most (default: the first two models), over ``sequence`` or all.
+
+    ``masks`` (sequence id -> ``(F, 12)`` bool sensor validity) restricts the choice to frames with
+    1 to ``max_missing`` missing sensors (the supplement's case: 1-2 of 12 missing), leaving out
+    frames where a wireless drop took (almost) all sensors.
 
     Raises:
         InputError: fewer than two models, or no evaluated frame with a missing sensor.
@@ -51,6 +56,9 @@ def pick_frame(results: Mapping[str, Any], sequence: str | None = None, baseline
         if len(ta) == 0:
             continue
         miss = sa.missing[ta]
+        if masks is not None and sa.id in masks:
+            n_missing = (~np.asarray(masks[sa.id], bool)).sum(-1)[ta]
+            miss = miss & (n_missing >= 1) & (n_missing <= max_missing)
         if not miss.any():
             continue
         d = np.where(miss, ea - eb, -np.inf)
@@ -92,7 +100,12 @@ def denoising_figure(results: Mapping[str, Any], data: str | os.PathLike, out_pn
 
         body_model = default_body_model(num_betas=10)
     if sequence is None or frame is None:
-        sequence, frame = pick_frame(results, sequence)
+        masks = {}
+        for s in next(iter(results.values())).sequences:
+            f = sorted(Path(data).rglob(f"{s.id}_clean.npz"))
+            if f:
+                masks[s.id] = read_sequence(f[0]).sensor_masks.numpy().astype(bool)
+        sequence, frame = pick_frame(results, sequence, masks=masks)
     labels = list(results)
     seqs = {k: next((s for s in r.sequences if s.id == sequence), None) for k, r in results.items()}
     if any(s is None for s in seqs.values()):

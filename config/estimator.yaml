@@ -19,6 +19,8 @@ empose_estimator:
     device: cpu
     # Torch intra-op threads used for one frame.
     threads: 1
+    # torch.compile the per-frame path at start-up (about 1 min; roughly halves the latency; falls back to eager when no compiler is available).
+    compile: false
     # A NaN or non-unit-quaternion reading marked valid drops that sensor ('sensor') or the whole frame ('frame').
     bad_reading: sensor
     # A gap in the stream longer than this (s) resets the estimator.

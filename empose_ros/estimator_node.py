@@ -121,7 +121,8 @@ def make_estimator(p: EstimatorParams) -> Any:
         raise InputError("parameter 'model': required; give a checkpoint directory, an 'empose train' run "
                          "directory or a shipped checkpoint name (e.g. model:=runs/lgd_rnn_12)")
     kw = dict(calibration=p.calibration or None, sensors=p.sensors or None, device=p.device, threads=p.threads,
-              shape_warmup_s=p.shape_warmup_s, reset_gap_s=p.reset_gap_s, bad_reading=p.bad_reading)
+              shape_warmup_s=p.shape_warmup_s, reset_gap_s=p.reset_gap_s, bad_reading=p.bad_reading,
+              compile=p.compile)
     fallback = None
     if p.fallback_model:
         from empose_core.streaming.two_stage import TwoStageFallback

@@ -377,6 +377,8 @@ class EstimatorParams:
                          "each TrackerArray.")
     device: str = param("cpu", "Torch device of the model ('cpu', 'cuda', 'cuda:1').")
     threads: int = param(1, "Torch intra-op threads used for one frame.", min=1, max=256)
+    compile: bool = param(False, "torch.compile the per-frame path at start-up (about 1 min; roughly halves "
+                          "the latency; falls back to eager when no compiler is available).")
     bad_reading: str = param("sensor", "A NaN or non-unit-quaternion reading marked valid drops that sensor "
                              "('sensor') or the whole frame ('frame').", choices=("sensor", "frame"))
     reset_gap_s: float = param(0.5, "A gap in the stream longer than this (s) resets the estimator.", min=0.0,

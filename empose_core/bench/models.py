@@ -7,6 +7,9 @@ directory, else an **untrained** network built from the experiment config of tha
 * ``stream``: :meth:`~empose_core.streaming.StreamingEstimator.step` latency per frame at batch 1
   (the whole per-frame path: checks, sensor mapping, deploy normalisation, LSTM step, N LGD steps,
   world outputs), p50 / p99 / max over ``frames`` frames after ``warmup`` frames, with 1 and 2 threads;
+  also the CPU time of the calling thread per frame (``cpu_p50_ms`` / ``cpu_p99_ms``): on a loaded
+  machine the wall-clock latency includes the waits for a core, the thread's CPU time does not (with
+  more than one thread the other workers' time is not in it);
 * ``offline``: :meth:`~empose_core.streaming.StreamingEstimator.run_offline` frames per second over an
   ``offline_frames`` recording (1 and 2 threads);
 * ``reference-style``: the same model run the way the EM-POSE reference computes: the library
@@ -223,13 +226,21 @@ def bench_stream(estimator, meas, stamps, frames: int, threads: int, warmup: int
         return {"compiled": False}
     for f in _frame_inputs(meas, stamps, warmup):
         se.step(f)
-    lat = np.array([se.step(f).latency_s for f in _frame_inputs(meas, stamps, frames, start=warmup)]) * 1e3
-    out = _percentiles(lat)
+    lat, cpu = [], []
+    for f in _frame_inputs(meas, stamps, frames, start=warmup):
+        c0 = time.thread_time()
+        lat.append(se.step(f).latency_s)
+        cpu.append(time.thread_time() - c0)
+    out = _percentiles(np.array(lat) * 1e3)
+    cpu_ms = np.array(cpu) * 1e3
+    out["cpu_p50_ms"] = round(float(np.percentile(cpu_ms, 50)), 4)
+    out["cpu_p99_ms"] = round(float(np.percentile(cpu_ms, 99)), 4)
     out["frames"] = int(frames)
     out["invalid_frames"] = int(se.stats.invalid_total)
     if compile:
         out["compiled"] = True
         out["compile_seconds"] = round(se.compile_seconds, 1)
+        out["compile_options"] = se.compile_options
     return out
 
 
@@ -268,12 +279,13 @@ def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, of
                      reference: bool = True, compile: bool = False) -> dict[str, Any]:
     """Time every model of ``models`` (module docstring); returns a JSON-ready dict.
 
-    Per model: ``stream_p50_ms`` / ``stream_p99_ms`` / ``stream_max_ms`` (1 thread), ``stream``
-    (per thread count), ``offline_fps`` (the largest thread count), ``offline`` (per thread count),
+    Per model: ``stream_p50_ms`` / ``stream_p99_ms`` / ``stream_max_ms`` and the calling thread's CPU
+    time ``stream_cpu_p50_ms`` / ``stream_cpu_p99_ms`` (1 thread), ``stream`` (per thread count),
+    ``offline_fps`` (the largest thread count), ``offline`` (per thread count),
     ``reference_style_offline_fps``, ``reference_style_stream`` (1 thread), ``speedup``,
     ``peak_rss_mb`` and ``reference_style_peak_rss_mb``; with ``compile`` also ``stream_compiled``
     (``StreamingEstimator(compile=True)``, per thread count) and ``stream_compiled_p50_ms`` /
-    ``stream_compiled_p99_ms`` (1 thread).
+    ``stream_compiled_p99_ms`` / ``stream_compiled_cpu_p50_ms`` / ``stream_compiled_cpu_p99_ms`` (1 thread).
     """
     from empose_core.streaming import StreamingEstimator
 
@@ -309,6 +321,7 @@ def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, of
         row["peak_rss_method"] = "VmHWM (reset per model)" if measured else "process peak so far"
         one = row["stream"][str(min(threads))]
         row["stream_p50_ms"], row["stream_p99_ms"], row["stream_max_ms"] = one["p50_ms"], one["p99_ms"], one["max_ms"]
+        row["stream_cpu_p50_ms"], row["stream_cpu_p99_ms"] = one["cpu_p50_ms"], one["cpu_p99_ms"]
         row["stream_threads"] = min(threads)
         if compile:
             row["stream_compiled"] = {str(nt): bench_stream(est, meas, stamps, frames, nt, compile=True)
@@ -316,6 +329,8 @@ def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, of
             comp = row["stream_compiled"][str(min(threads))]
             if comp.get("compiled"):
                 row["stream_compiled_p50_ms"], row["stream_compiled_p99_ms"] = comp["p50_ms"], comp["p99_ms"]
+                row["stream_compiled_cpu_p50_ms"] = comp["cpu_p50_ms"]
+                row["stream_compiled_cpu_p99_ms"] = comp["cpu_p99_ms"]
         row["offline_fps"] = row["offline"][str(top)]["fps"]
         row["offline_threads"] = top
         if reference:
@@ -353,11 +368,13 @@ def format_table(result: dict[str, Any]) -> str:
             s = r["stream"][str(nt)]
             o = r["offline"][str(nt)]
             lines.append(f"  {nt} thread{'s' if nt > 1 else ' '}  stream p50 {s['p50_ms']:7.2f} ms  p99 {s['p99_ms']:7.2f} ms  "
-                         f"max {s['max_ms']:7.2f} ms   offline {o['fps']:9.1f} frames/s")
+                         f"max {s['max_ms']:7.2f} ms   offline {o['fps']:9.1f} frames/s   (thread CPU p50 "
+                         f"{s['cpu_p50_ms']:.2f} / p99 {s['cpu_p99_ms']:.2f} ms)")
         for nt, comp in (r.get("stream_compiled") or {}).items():
             lines.append(f"  {nt} thread{'s' if int(nt) > 1 else ' '}  compiled p50 {comp['p50_ms']:5.2f} ms  p99 "
                          f"{comp['p99_ms']:7.2f} ms  max {comp['max_ms']:7.2f} ms   (torch.compile "
-                         f"{comp['compile_seconds']:.0f} s)" if comp.get("compiled")
+                         f"{comp['compile_seconds']:.0f} s; thread CPU p50 {comp['cpu_p50_ms']:.2f} / p99 "
+                         f"{comp['cpu_p99_ms']:.2f} ms)" if comp.get("compiled")
                          else "  compiled: torch.compile failed (see the log)")
         if "reference_style_offline_fps" in r:
             rs = r["reference_style_stream"]

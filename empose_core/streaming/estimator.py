@@ -12,9 +12,10 @@ use. Per frame (:meth:`StreamingEstimator.step`):
 3. **gap reset**: when more than ``reset_gap_s`` passed since the last frame the model ran on (a
    transmission gap or a stretch of invalid frames), the recurrent state, the normaliser, the shape
    and the held output are reset: the output equals that of a fresh estimator from there on.
-4. **deploy normalisation** (:class:`~empose_core.sensors.normalisation.DeployNormaliser`: origin
-   and heading from the back sensor, held while it is missing; frames before the back sensor's first
-   reading since the last reset are invalid, reason ``no_reference``).
+4. **deploy normalisation** (the rule of :class:`~empose_core.sensors.normalisation.DeployNormaliser`,
+   as the pure function :func:`_deploy_step` of the held reference: origin and heading from the back
+   sensor, held while it is missing; frames before the back sensor's first reading since the last
+   reset are invalid, reason ``no_reference``).
 5. **model**: the LSTM (or per-frame init network) advances one frame with its carried ``(h, c)``
    state, then the N LGD steps run on that frame (:class:`~empose_core.streaming.fast.LeanModel`).
    Invalid frames do not advance the state.
@@ -42,6 +43,13 @@ use. Per frame (:meth:`StreamingEstimator.step`):
 
 Frames and units: world = the EM source frame (SMPL y-up axes), metres, radians, seconds;
 quaternions (x, y, z, w).
+
+Speed (one frame at batch 1 is ~1,800 tiny tensor operations around ~54 MB of weight reads for
+lgd_rnn_12): steps 1-3 and 8 run in Python with few operations (one host transfer of the control
+flags per frame); steps 4-7 and 9 are one pure tensor function, :meth:`StreamingEstimator._frame`,
+which ``compile=True`` compiles as a single graph (shape-stable inputs: the frame is mapped to the
+12 S_ORDER sensors first, so any sensor count or rotation format reuses it) with Inductor's C++
+wrapper.
 """
 from __future__ import annotations
 
@@ -59,11 +67,10 @@ from empose_core.errors import EmposeError, InputError
 from empose_core.rotations import (axis_angle_to_matrix, axis_angle_to_quaternion, matrix_to_axis_angle,
                                    quaternion_slerp, quaternion_to_axis_angle, quaternion_to_matrix)
 from empose_core.sensors.measurements import SensorMeasurements
-from empose_core.sensors.normalisation import (DeployNormaliser, NormalisationFrame, deploy_denormalise_targets,
-                                               deploy_normalise, heading_from_rotation)
+from empose_core.sensors.normalisation import deploy_normalise, heading_from_rotation
 from empose_core.sensors.offsets import SubjectOffsets
 from empose_core.sensors.sets import ROOT_PROXY_SENSOR, SENSOR_NAMES, canonical_sensor_name
-from empose_core.streaming.fast import NUM_BODY_JOINTS, RenderResult
+from empose_core.streaming.fast import NUM_BODY_JOINTS, RenderResult, _mm33, _mv3
 from empose_core.streaming.two_stage import make_lean
 from empose_core.streaming.types import BodyEstimate, StreamStats, TrackerInput
 
@@ -184,12 +191,77 @@ class _Shape:
             self.deviation = torch.zeros_like(self.mean_beta)
 
 
+#: ``R_y(psi) = cos(psi) A + sin(psi) B + e_y e_y^T`` (the heading matrix of heading_from_rotation).
+_HEADING_COS = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+_HEADING_SIN = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+_HEADING_UP = torch.tensor([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
+
+
+class _HeldReference:
+    """The held ``deploy`` reference of a stream (the state of
+    :class:`~empose_core.sensors.normalisation.DeployNormaliser`, as tensors that the pure per-frame
+    function :func:`_deploy_step` takes and returns): the back sensor's last position ``origin (3,)``,
+    the last valid heading ``heading (3, 3)`` and ``have`` (``()`` bool, a heading was seen)."""
+
+    def __init__(self, dtype: torch.dtype, device: torch.device):
+        self.dtype, self.device = dtype, device
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the held reference (the next frames are invalid until the back sensor is seen)."""
+        with torch.inference_mode():  # like every tensor made in step(): no recompiles on tensor kind
+            self.origin = torch.zeros(3, dtype=self.dtype, device=self.device)
+            self.heading = torch.eye(3, dtype=self.dtype, device=self.device)
+            self.have = torch.zeros((), dtype=torch.bool, device=self.device)
+
+
+def _deploy_step(p12: torch.Tensor, r12: torch.Tensor, m12: torch.Tensor, origin: torch.Tensor, heading: torch.Tensor,
+                 have: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """One frame of the ``deploy`` normalisation with a held reference: the rule of
+    :class:`~empose_core.sensors.normalisation.DeployNormaliser` (and of the batched
+    :func:`~empose_core.sensors.normalisation.deploy_normalise`) as a pure tensor function.
+
+    Args:
+        p12 ``(12, 3)`` m, r12 ``(12, 3, 3)``, m12 ``(12,)`` bool: one frame in S_ORDER (world frame),
+            zero where masked out.
+        origin, heading, have: the held reference (:class:`_HeldReference`).
+    Returns:
+        normalised positions ``(12, 3)`` ``H^T (p - o)`` and rotations ``(12, 3, 3)`` ``H^T R`` (zero
+        where the returned mask is False), the mask ``(12,)`` (input mask and a heading seen), the
+        frame's origin ``(3,)`` (zero while no heading was seen) and heading ``(3, 3)``, and the new
+        held origin, heading, have.
+    """
+    m = m12[_ROOT]
+    p_root = torch.where(m, p12[_ROOT], torch.zeros_like(p12[_ROOT]))
+    r_root = torch.where(m, r12[_ROOT], torch.zeros_like(r12[_ROOT]))
+    # heading_from_rotation (same operations), the matrix as c A + s B + e_y e_y^T instead of a stack
+    fx, fz = -r_root[0, 2], -r_root[2, 2]
+    hor = torch.sqrt(fx * fx + fz * fz)
+    ok = hor > MIN_HORIZONTAL
+    hs = torch.where(ok, hor, torch.ones_like(hor))
+    sin = torch.where(ok, fx / hs, torch.zeros_like(hor))
+    cos = torch.where(ok, fz / hs, torch.ones_like(hor))
+    h = cos * _HEADING_COS.to(r12) + sin * _HEADING_SIN.to(r12) + _HEADING_UP.to(r12)
+    ok = ok & m
+    origin = torch.where(m, p_root, origin)
+    heading = torch.where(ok, h, heading)
+    have = have | ok
+    o = torch.where(have, origin, torch.zeros_like(origin))
+    mn = m12 & have
+    # H^T v and H^T R as broadcast sums over the 3 rows of H (no batched matmul of 3x3 blocks)
+    pn = ((p12 - o)[:, :, None] * heading).sum(-2)
+    rn = (heading[:, :, None] * r12[:, :, None, :]).sum(1)
+    pn = torch.where(mn[:, None], pn, torch.zeros_like(pn))
+    rn = torch.where(mn[:, None, None], rn, torch.zeros_like(rn))
+    return pn, rn, mn, o, heading, origin, heading, have
+
+
 @dataclass
 class _Context:
     """Everything a stream carries between frames."""
 
     control: _Control
-    normaliser: DeployNormaliser
+    normaliser: _HeldReference
     state: Any = None
     shape: _Shape = field(default_factory=_Shape)
     last: dict | None = None          # previous returned output (rows of 1), for holding and cross-fades
@@ -263,10 +335,12 @@ class StreamingEstimator:
         quaternion_tol: allowed ``| |q| - 1 |`` for input quaternions.
         rotation_tol: allowed ``max |R^T R - I|`` for input rotation matrices (det must be > 0).
         dtype: the model's float dtype (float32 default; float64 for checks).
-        compile: compile the per-frame model core with ``torch.compile`` at construction (needs a
-            C++ compiler; takes minutes on a small CPU, cached on disk by torch afterwards; falls back
-            to eager execution with a warning). About 2x lower per-frame latency on a 2-core CPU
-            (docs/benchmarks.md). ``run_offline`` is always eager (batched, the overhead is amortised).
+        compile: compile the per-frame core (normalisation, model, world outputs) with ``torch.compile``
+            at construction, one graph, Inductor's C++ wrapper (:attr:`COMPILE_OPTIONS`; needs a C++
+            compiler; takes minutes on a small CPU, cached on disk by torch afterwards; falls back to
+            the Python wrapper, then to eager execution with a warning). About 2x lower per-frame
+            latency on a 2-core CPU (docs/benchmarks.md). ``run_offline`` is always eager (batched,
+            the overhead is amortised).
     Raises:
         InputError: structurally wrong configuration (unknown/duplicate sensor names, no back
             sensor among ``sensors``, a model that cannot stream, bad options); ModelFileError /
@@ -328,13 +402,20 @@ class StreamingEstimator:
         self.rotation_tol = float(rotation_tol)
         self.stats = StreamStats()
         self._warned: set[str] = set()
-        self._maps: dict[tuple[str, ...], tuple[torch.Tensor, str | None]] = {}
+        self._maps: dict[tuple[str, ...], tuple[torch.Tensor | None, str | None, torch.Tensor | None]] = {}
+        with torch.inference_mode():
+            self._eye3 = torch.eye(3, dtype=dtype, device=self.device)
+            self._unit_quaternion = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=dtype, device=self.device)
+            self._no_reading = torch.zeros((), dtype=dtype, device=self.device)
         with torch.no_grad():
             self._rest = self._rest_output()
         self._ctx = self._new_context()
         f = dict(dtype=dtype, device=self.device)
         with torch.inference_mode():  # like every tensor made in step(): no recompiles on tensor kind
-            self._zero_beta = torch.zeros(1, 10, **f)
+            # three distinct tensors: passing one tensor three times would make torch.compile specialise
+            # the graph on that aliasing and compile a second graph for the frames after the warm-up
+            self._zero_shape = tuple(torch.zeros(1, 10, **f) for _ in range(3))
+            self._zero_rate = torch.zeros((), **f)
             self._flags_true = torch.ones(1, 1, dtype=torch.bool, device=self.device)
             self._flags_false = torch.zeros(1, 1, dtype=torch.bool, device=self.device)
             self._zero_state = None
@@ -344,9 +425,15 @@ class StreamingEstimator:
                 self._zero_state = (z, z.clone())
         self._core = None
         self.compiled = False
+        self.compile_options: dict | None = None  # the COMPILE_OPTIONS entry that compiled
         self.compile_seconds = 0.0
         if compile:
             self._compile()
+
+    #: Inductor options tried in turn by ``compile=True``: the C++ wrapper first (the per-frame graph
+    #: makes ~100 kernel and library calls and ~400 buffer/view allocations; doing that from generated
+    #: C++ instead of Python saved ~0.4 ms per frame on a 2-core CPU), then the default Python wrapper.
+    COMPILE_OPTIONS: tuple[dict, ...] = ({"cpp_wrapper": True}, {})
 
     def _compile(self) -> None:
         """torch.compile the per-frame core and run it on a few frames (minutes on a small CPU); on failure
@@ -356,25 +443,38 @@ class StreamingEstimator:
         if self.threads is not None:
             torch.set_num_threads(self.threads)
         try:
-            self._core = torch.compile(self._frame, dynamic=False, fullgraph=True)
-            # run the real per-frame path over the warm-up and past it (both shape phases, a carried
-            # state), so that no frame of a live stream triggers a (re)compilation
-            with torch.inference_mode():
-                r = self.lean.renderer.render(torch.zeros(1, 66, dtype=self.dtype, device=self.device),
-                                     torch.zeros(1, 10, dtype=self.dtype, device=self.device))
-            dt = min(0.25, 0.5 * self.reset_gap_s) if self.reset_gap_s > 0 else 0.0
-            n = 3 if not math.isfinite(self.shape_warmup_s) or dt <= 0 else int(self.shape_warmup_s / dt) + 3
-            for i in range(n):
-                self.step(TrackerInput(i * max(dt, 1e-3), r.positions[0], r.rotations[0], None, self.model_sensors))
-            self.compiled = True
-        except Exception as exc:  # noqa: BLE001 - any compiler failure: eager still works
-            logger.warning("compile=True: torch.compile failed (%s: %s); running eagerly", type(exc).__name__, exc)
-            self._core = None
+            errors = []
+            for options in self.COMPILE_OPTIONS:
+                try:
+                    self._compile_with(options)
+                    self.compiled = True
+                    self.compile_options = dict(options)
+                    break
+                except Exception as exc:  # noqa: BLE001 - any compiler failure: try the next, or stay eager
+                    errors.append(f"{type(exc).__name__}: {exc}")
+                    logger.info("compile=True: torch.compile with options %s failed (%s: %s)", options,
+                                type(exc).__name__, exc)
+                    self._core = None
+                finally:
+                    self._ctx = self._new_context()
+                    self.stats = StreamStats()
+            if not self.compiled:
+                logger.warning("compile=True: torch.compile failed (%s); running eagerly", "; ".join(errors))
         finally:
             torch.set_num_threads(old)
-            self._ctx = self._new_context()
-            self.stats = StreamStats()
         self.compile_seconds = time.perf_counter() - t0
+
+    def _compile_with(self, options: dict) -> None:
+        self._core = torch.compile(self._frame, dynamic=False, fullgraph=True, options=dict(options))
+        # run the real per-frame path over the warm-up and past it (both shape phases, a carried
+        # state), so that no frame of a live stream triggers a (re)compilation
+        with torch.inference_mode():
+            r = self.lean.renderer.render(torch.zeros(1, 66, dtype=self.dtype, device=self.device),
+                                          torch.zeros(1, 10, dtype=self.dtype, device=self.device))
+        dt = min(0.25, 0.5 * self.reset_gap_s) if self.reset_gap_s > 0 else 0.0
+        n = 3 if not math.isfinite(self.shape_warmup_s) or dt <= 0 else int(self.shape_warmup_s / dt) + 3
+        for i in range(n):
+            self.step(TrackerInput(i * max(dt, 1e-3), r.positions[0], r.rotations[0], None, self.model_sensors))
 
     # -- configuration ------------------------------------------------------------------------------
     def _load_calibration(self, calibration) -> tuple[torch.Tensor | None, torch.Tensor | None]:
@@ -426,6 +526,11 @@ class StreamingEstimator:
 
     def _mapping(self, names: Sequence[str] | None, count: int) -> tuple[torch.Tensor | None, str | None]:
         """Index into the 12 (S_ORDER) for each incoming sensor, or an invalid reason."""
+        idx, reason, _ = self._mapping_entry(names, count)
+        return idx, reason
+
+    def _mapping_entry(self, names: Sequence[str] | None, count: int):
+        """:meth:`_mapping` and the device index for :meth:`_prepare` (None: the 12 sensors in S_ORDER)."""
         if names is None:
             if self.sensors is not None:
                 key = self.sensors
@@ -435,7 +540,7 @@ class StreamingEstimator:
                 key = self.model_sensors
             else:
                 return None, (f"sensor_count: {count} unnamed sensors; expected 12 (S_ORDER), the model's "
-                              f"{len(self.model_sensors)}, or names (configure sensors=...)")
+                              f"{len(self.model_sensors)}, or names (configure sensors=...)"), None
         else:
             key = tuple(str(n) for n in names)
         hit = self._maps.get(key)
@@ -462,32 +567,35 @@ class StreamingEstimator:
         if len(key) != count and reason is None:
             reason = f"sensor_count: {len(key)} names for {count} sensors"
             idx = None
+        scatter = None
+        if idx is not None and not (idx.shape[0] == 12 and bool((idx == torch.arange(12)).all())):
+            scatter = idx.to(self.device)
+        entry = (idx, reason, scatter)
         if len(self._maps) < 64:
-            self._maps[key] = (idx, reason)
-        return idx, reason
+            self._maps[key] = entry
+        return entry
 
     # -- input conversion and checks (batched over frames) -----------------------------------------
     def _as_tensor(self, x) -> torch.Tensor:
         return torch.as_tensor(x).to(device=self.device, dtype=self.dtype)
 
     def _check_readings(self, pos: torch.Tensor, rot: torch.Tensor, mask: torch.Tensor):
-        """``pos (T, S, 3)``, ``rot (T, S, 3, 3)`` or ``(T, S, 4)`` (x, y, z, w), ``mask (T, S)`` ->
-        rotation matrices, non-finite ``(T, S)`` and bad-rotation ``(T, S)`` flags (masked-in only)."""
-        finite = torch.isfinite(pos).all(-1) & torch.isfinite(rot).flatten(2).all(-1)
-        if rot.shape[-1] == 4:
+        """``pos (..., S, 3)``, ``rot (..., S, 3, 3)`` or ``(..., S, 4)`` (x, y, z, w), ``mask (..., S)`` ->
+        rotation matrices, non-finite ``(..., S)`` and bad-rotation ``(..., S)`` flags (masked-in only).
+
+        Non-finite matrices are returned as they are: callers drop every flagged or masked-out reading
+        (:meth:`_to12` zero-fills them)."""
+        quat = rot.shape[-1] == 4
+        finite = torch.isfinite(torch.cat([pos, rot if quat else rot.flatten(-2)], -1)).all(-1)
+        if quat:
             n = rot.norm(dim=-1)
             bad_rot = (n - 1.0).abs() > self.quaternion_tol
-            q = torch.where((finite & ~bad_rot)[..., None], rot, torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=rot.dtype,
-                                                                              device=rot.device))
-            mats = quaternion_to_matrix(q)
+            mats = quaternion_to_matrix(torch.where((finite & ~bad_rot)[..., None], rot, self._unit_quaternion))
         else:
-            safe = torch.where(finite[..., None, None], rot, torch.zeros((), dtype=rot.dtype, device=rot.device))
-            eye = torch.eye(3, dtype=rot.dtype, device=rot.device)
-            gram = (safe[..., :, :, None] * safe[..., :, None, :]).sum(-3)  # R^T R
-            ortho = (gram - eye).abs().flatten(2).amax(-1)
-            det = (torch.linalg.cross(safe[..., :, 0], safe[..., :, 1], dim=-1) * safe[..., :, 2]).sum(-1)
+            ortho = (rot.transpose(-1, -2) @ rot - self._eye3).abs().flatten(-2).amax(-1)  # max |R^T R - I|
+            det = (torch.linalg.cross(rot[..., :, 0], rot[..., :, 1], dim=-1) * rot[..., :, 2]).sum(-1)
             bad_rot = (ortho > self.rotation_tol) | (det <= 0)
-            mats = safe
+            mats = rot
         return mats, ~finite & mask, bad_rot & finite & mask
 
     # -- outputs ------------------------------------------------------------------------------------
@@ -511,12 +619,13 @@ class StreamingEstimator:
                heading: torch.Tensor, mask: torch.Tensor, back_valid: torch.Tensor) -> dict:
         """World outputs of B model rows (module docstring, steps 7 and 9)."""
         b = theta.shape[0]
-        frame = NormalisationFrame(origin, heading, torch.ones(b, dtype=torch.bool, device=origin.device))
-        root_w, pelvis_w = deploy_denormalise_targets(fin.joint_rotations[:, 0], fin.joints[:, 0] - fin.reference,
-                                                      frame)
-        pose = torch.cat([matrix_to_axis_angle(root_w)[:, None], theta.view(b, NUM_BODY_JOINTS, 3)[:, 1:]], 1)
-        joints = frame.points_to_world(fin.joints - fin.reference[:, None])
-        orient = frame.rotations_to_world(fin.joint_rotations)
+        # deploy_denormalise_targets and NormalisationFrame.points/rotations_to_world (x = H x^n + o,
+        # R = H R^n), with the 3x3 products as broadcast sums (no batched matmul of 3x3 blocks)
+        h = heading[:, None]
+        joints = _mv3(h, fin.joints - fin.reference[:, None]) + origin[:, None]
+        orient = _mm33(h, fin.joint_rotations)
+        pelvis_w = joints[:, 0]
+        pose = torch.cat([matrix_to_axis_angle(orient[:, 0])[:, None], theta.view(b, NUM_BODY_JOINTS, 3)[:, 1:]], 1)
         mk = mask.to(theta.dtype)
         nv = mk.sum(-1)
         frac = nv / mask.shape[-1]
@@ -549,7 +658,7 @@ class StreamingEstimator:
 
     # -- streaming ------------------------------------------------------------------------------------
     def _new_context(self) -> _Context:
-        return _Context(_Control(self.reset_gap_s, self.shape_warmup_s), DeployNormaliser(_ROOT, MIN_HORIZONTAL))
+        return _Context(_Control(self.reset_gap_s, self.shape_warmup_s), _HeldReference(self.dtype, self.device))
 
     def reset(self) -> None:
         """Forget everything about the stream (state, normaliser, shape, timestamps, held output)."""
@@ -583,7 +692,12 @@ class StreamingEstimator:
                 stats.shape_frozen += 1
 
     def _prepare(self, frame: TrackerInput):
-        """Frame -> (stamp, 12-sensor pos/rot/mask, input reason or None, dropped count)."""
+        """Frame -> (stamp, 12-sensor arrays ``p12 (12, 3)``, ``r12 (12, 3, 3)``, ``m12 (12,)`` (S_ORDER, zero
+        where masked out) or None, input reason or None, dropped count, and the control flags
+        ``(back sensor usable for the heading, the model sensors' validity tuple)`` or None).
+
+        The single-frame counterpart of :meth:`_to12` and :meth:`_flags` (same rules, fewer operations;
+        the flags come back in one host transfer)."""
         try:
             stamp = float(frame.timestamp)
         except (TypeError, ValueError):
@@ -595,17 +709,40 @@ class StreamingEstimator:
             mask = (torch.ones(max(s, 0), dtype=torch.bool, device=self.device) if frame.mask is None
                     else torch.as_tensor(frame.mask).to(device=self.device).bool())
         except (TypeError, ValueError, RuntimeError) as exc:
-            return stamp, None, f"sensor_count: unreadable arrays ({type(exc).__name__})", 0
+            return stamp, None, f"sensor_count: unreadable arrays ({type(exc).__name__})", 0, None
         if pos.dim() != 2 or pos.shape[-1] != 3 or rot.shape[:1] != pos.shape[:1] or \
                 rot.shape[1:] not in ((3, 3), (4,)) or mask.shape != pos.shape[:1]:
             return stamp, None, (f"sensor_count: positions {tuple(pos.shape)}, rotations {tuple(rot.shape)}, mask "
-                                 f"{tuple(mask.shape)} do not fit (S, 3), (S, 3, 3) or (S, 4), (S,)"), 0
-        idx, reason = self._mapping(frame.names, pos.shape[0])
+                                 f"{tuple(mask.shape)} do not fit (S, 3), (S, 3, 3) or (S, 4), (S,)"), 0, None
+        _, reason, scatter = self._mapping_entry(frame.names, pos.shape[0])
         if reason is not None:
-            return stamp, None, reason, 0
-        mats, nonfinite, badrot = self._check_readings(pos[None], rot[None], mask[None])
-        arrays, reason, dropped = self._to12(pos[None], mats, mask[None], nonfinite, badrot, idx)
-        return stamp, arrays, reason[0], int(dropped[0])
+            return stamp, None, reason, 0, None
+        mats, nonfinite, badrot = self._check_readings(pos, rot, mask)
+        bad = nonfinite | badrot
+        ok = mask & ~bad
+        pos = torch.where(ok[:, None], pos, self._no_reading)
+        mats = torch.where(ok[:, None, None], mats, self._no_reading)
+        if scatter is None:  # the 12 sensors in S_ORDER (contiguous: the compiled graph is traced for that)
+            p12, r12, m12 = pos.contiguous(), mats.contiguous(), ok.contiguous()
+        else:
+            p12 = torch.zeros(12, 3, dtype=self.dtype, device=self.device).index_copy_(0, scatter, pos)
+            r12 = torch.zeros(12, 3, 3, dtype=self.dtype, device=self.device).index_copy_(0, scatter, mats)
+            m12 = torch.zeros(12, dtype=torch.bool, device=self.device).index_copy_(0, scatter, ok)
+        # heading_from_rotation's test on the back sensor: |(f_x, f_z)| > MIN_HORIZONTAL, f = -R[:, 2]
+        fxz = r12[_ROOT, 0::2, 2]
+        back_ok = ((fxz * fxz).sum().sqrt() > MIN_HORIZONTAL) & m12[_ROOT]
+        flags = torch.cat([torch.stack([nonfinite.any(), badrot.any(), back_ok]), m12.index_select(0, self.active)])
+        nf, br, back, *act = flags.tolist()
+        reason = None
+        dropped = 0
+        if self.bad_reading == "frame":
+            if nf:
+                reason = "non_finite: NaN/inf in a reading marked valid"
+            elif br:
+                reason = "bad_rotation: non-unit quaternion or non-orthonormal rotation marked valid"
+        elif nf or br:
+            dropped = int(bad.sum())
+        return stamp, (p12, r12, m12), reason, dropped, (back, tuple(act))
 
     def _to12(self, pos, mats, mask, nonfinite, badrot, idx):
         """Incoming ``(T, S, ...)`` -> 12-sensor arrays; per-frame input reasons and dropped counts."""
@@ -665,12 +802,11 @@ class StreamingEstimator:
             except Exception as exc:  # noqa: BLE001 - a failing hook must not stop the stream
                 self._warn_once("fallback_error", f"fallback estimator failed ({type(exc).__name__}: {exc}); "
                                 "using the model's estimate")
-        stamp, arrays, reason, dropped = self._prepare(frame)
+        stamp, arrays, reason, dropped, flags = self._prepare(frame)
         self.stats.dropped_sensors += dropped
-        if arrays is not None:
-            any_valid, back_ok, act = self._flags(arrays)
-            any_valid, back_ok = bool(any_valid[0]), bool(back_ok[0])
-            act_set = tuple(act[0].tolist())
+        if flags is not None:
+            back_ok, act_set = flags
+            any_valid = any(act_set)
         else:
             any_valid, back_ok, act_set = False, False, ()
         plan = ctx.control.plan(stamp, reason, any_valid, back_ok, act_set)
@@ -682,13 +818,8 @@ class StreamingEstimator:
             if plan.kind == "invalid":
                 ctx.transition_left = 0
             return self._estimate(held, stamp, False, plan.reason, "none", 0.0)
-        p12, r12, m12 = arrays
-        pn, rn, mn, origin, heading, _ = ctx.normaliser(p12[0], r12[0], m12[0])
-        idx = self.active
-        pos, rot, mask = pn.index_select(0, idx)[None], rn.index_select(0, idx)[None], mn.index_select(0, idx)[None]
-        out, ctx.state = self._run_rows(pos, rot, mask, ctx.state, plan, ctx.shape, origin[None], heading[None],
-                                        m12[:, _ROOT])
-        if not all(bool(torch.isfinite(out[k]).all()) for k in ("pose", "betas", "trans", "joints")):
+        out, mask, finite = self._run_rows(arrays, ctx, plan)
+        if not finite:
             # a diverged network (absurd input): never return NaN; the state may be poisoned, so reset
             self.stats.valid -= 1
             self.stats.shape_frozen -= 0 if plan.warm else 1
@@ -754,36 +885,60 @@ class StreamingEstimator:
 
     _WORLD_KEYS = ("pose", "betas", "joints", "joint_orientations", "trans", "confidence")
 
-    def _frame(self, pos, rot, mask, h, c, fixed, mean_beta, mean_beta0, deviation, rate, origin, heading, back):
-        """:meth:`LeanModel.frame_core` plus the world outputs: the pure tensor function of one frame
-        (compiled with ``compile=True``). Returns beta, beta0, deviation', h, c and the world outputs."""
+    def _frame(self, p12, r12, m12, origin, heading, have, h, c, fixed, mean_beta, mean_beta0, deviation, rate):
+        """One model frame as a pure tensor function (compiled with ``compile=True``): the deploy
+        normalisation with the held reference (:func:`_deploy_step`), :meth:`LeanModel.frame_core` and
+        the world outputs (module docstring, steps 4-7, 9).
+
+        Args:
+            p12 ``(12, 3)``, r12 ``(12, 3, 3)``, m12 ``(12,)``: the frame in S_ORDER (world, zero-filled).
+            origin, heading, have: the held reference (:class:`_HeldReference`).
+            h, c, fixed, mean_beta, mean_beta0, deviation, rate: as :meth:`LeanModel.frame_core`.
+        Returns:
+            beta, beta0, deviation', h, c, the new held origin, heading, have, the model sensors' mask
+            ``(1, M)``, ``finite`` (``()`` bool: pose, betas, trans and joints are finite), then the world
+            outputs in ``_WORLD_KEYS`` order (rows of 1).
+        """
+        pn, rn, mn, o, hd, origin, heading, have = _deploy_step(p12, r12, m12, origin, heading, have)
+        idx = self.active
+        pos, rot, mask = pn.index_select(0, idx)[None], rn.index_select(0, idx)[None], mn.index_select(0, idx)[None]
         out = self.lean.frame_core(pos, rot, mask, h, c, fixed, mean_beta, mean_beta0, deviation, rate)
         theta, beta, beta0, dev = out[:4]
-        world = self._world(theta, beta, RenderResult(*out[4:12]), origin, heading, mask, back)
-        return (beta, beta0, dev, out[12], out[13]) + tuple(world[k] for k in self._WORLD_KEYS)
+        world = self._world(theta, beta, RenderResult(*out[4:12]), o[None], hd[None], mask, m12[_ROOT][None])
+        finite = torch.stack([torch.isfinite(world[k]).all() for k in ("pose", "betas", "trans", "joints")]).all()
+        return (beta, beta0, dev, out[12], out[13], origin, heading, have, mask, finite) + \
+            tuple(world[k] for k in self._WORLD_KEYS)
 
-    def _run_rows(self, pos, rot, mask, state, plan: _Plan, shape: _Shape, origin, heading, back):
-        """One streaming frame (module docstring, steps 5-7, 9); returns the world outputs and the new state."""
+    def _run_rows(self, arrays, ctx: _Context, plan: _Plan):
+        """One streaming model frame (module docstring, steps 4-7, 9): advances the stream's state, held
+        reference and shape; returns the world outputs (rows of 1), the model sensors' mask ``(1, M)``
+        and whether the outputs are finite."""
+        p12, r12, m12 = arrays
+        shape = ctx.shape
         fixed = not plan.warm
-        zero = self._zero_beta
+        zero_mean, zero_mean0, zero_dev = self._zero_shape
         if fixed:
             shape.freeze()
-        rate = 1.0 - math.exp(-max(plan.dt, 0.0) / self.shape_ema_tau_s) if fixed and self.shape_update == "ema" else 0.0
+        rate = self._zero_rate
+        if fixed and self.shape_update == "ema":
+            rate = torch.tensor(1.0 - math.exp(-max(plan.dt, 0.0) / self.shape_ema_tau_s), dtype=self.dtype,
+                                device=self.device)
         h = c = None
         if self.lean.recurrent:
-            h, c = state if state is not None else self._zero_state
+            h, c = ctx.state if ctx.state is not None else self._zero_state
+        ref = ctx.normaliser
         frame = self._core if self._core is not None else self._frame
-        out = frame(pos, rot, mask, h, c, self._flags_true if fixed else self._flags_false,
-                    shape.mean_beta[None] if fixed else zero, shape.mean_beta0[None] if fixed else zero,
-                    shape.deviation[None] if fixed else zero, torch.tensor(rate, dtype=self.dtype, device=self.device),
-                    origin, heading, back)
-        beta, beta0, dev = out[:3]
+        out = frame(p12, r12, m12, ref.origin, ref.heading, ref.have, h, c,
+                    self._flags_true if fixed else self._flags_false,
+                    shape.mean_beta[None] if fixed else zero_mean, shape.mean_beta0[None] if fixed else zero_mean0,
+                    shape.deviation[None] if fixed else zero_dev, rate)
+        beta, beta0, dev, h, c, ref.origin, ref.heading, ref.have, mask, finite = out[:10]
         if fixed:
             shape.deviation = dev[0]
         else:
             shape.add_warm(beta, beta0)
-        new_state = None if out[3] is None else (out[3], out[4])
-        return dict(zip(self._WORLD_KEYS, out[5:])), new_state
+        ctx.state = None if h is None else (h, c)
+        return dict(zip(self._WORLD_KEYS, out[10:])), mask, bool(finite)
 
     def _run_split(self, x, pos, rot, mask, theta0, beta0, plans, shape):
         lm = self.lean
@@ -979,7 +1134,7 @@ class StreamingEstimator:
         keys = ("pose", "betas", "joints", "joint_orientations", "trans", "confidence")
         rows: dict[str, list[torch.Tensor]] = {k: [] for k in keys}
         valid, reasons, paths = [], [], []
-        ctx = _Context(_Control(self.reset_gap_s, self.shape_warmup_s), DeployNormaliser(_ROOT, MIN_HORIZONTAL))
+        ctx = _Context(_Control(self.reset_gap_s, self.shape_warmup_s), _HeldReference(self.dtype, self.device))
         for i, p in enumerate(plans):
             if p.reset:
                 self._segment_reset(ctx)

@@ -22,9 +22,17 @@ with the work that depends only on the weights and the body model done once at c
   ``J_r(theta)^T g = g + a theta x g + b theta x (theta x g)``, ``a = (1 - cos phi) / phi^2``,
   ``b = (phi - sin phi) / phi^3``. Tested against autograd of the library renderer.
 * **networks**: BatchNorm folded into the preceding Linear, the two LGD iteration MLPs (pose and
-  shape, same input) evaluated together (first layer one matmul, hidden and output layers one
-  batched matmul), the two init heads fused, the LSTM stepped by hand for one frame (gate order
-  permuted to i, f, o, g so one sigmoid covers three gates) and by ``nn.LSTM`` for a whole chunk.
+  shape, same input) evaluated together (first layer one matmul, hidden layers one batched matmul,
+  output layers apart), the first layer's product with the features ``x`` (the same in all N
+  iterations) computed once per frame, the two init heads fused, the LSTM stepped by hand for one
+  frame (``[x, h] [W_ih; W_hh]`` one matmul per layer; gate order permuted to i, f, o, g so one
+  sigmoid covers three gates) and by ``nn.LSTM`` for a whole chunk.
+* **few operations at batch 1**: one frame is ~1,800 tensor operations whose dispatch costs more
+  than their arithmetic, so tiny products are broadcast products and sums (:func:`_mix`,
+  :func:`_small_mm`; under ``torch.compile`` these fuse into the generated kernels instead of one
+  library call each), Rodrigues' formula uses ``K^2 = v v^T - |v|^2 I`` (no batched 3x3 matmul),
+  cross-product matrices and ``vee`` come from constant tensors / one gather instead of stacks of
+  entries, and the rest joints and rest vertices of the shape are one product.
 
 Everything runs under ``torch.inference_mode`` by the callers; nothing here keeps a graph.
 
@@ -41,7 +49,6 @@ from torch import nn
 from empose_core.errors import InputError
 from empose_core.models.features import build_features
 from empose_core.models.lgd import POSE_DIM
-from empose_core.rotations import axis_angle_to_matrix
 from empose_core.sensors.sets import ROOT_PROXY_SENSOR, SENSOR_NAMES
 
 NUM_BODY_JOINTS = 22
@@ -115,10 +122,58 @@ def _mtv3(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return torch.addcmul(out, a[..., 2, :], v[..., 2:3])
 
 
+#: Up to this many products a small matrix product is one broadcast multiply and a sum: 2 operations
+#: in eager mode (against 5 for the transposes around a matmul), and under ``torch.compile`` a loop
+#: fused into the generated kernels instead of a library call per tiny product.
+_SMALL_PRODUCT = 16384
+
+
 def _mix(x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
-    """``out[b, j, c] = sum_k x[b, k, c] m[k, j]`` as one 2-D matmul (``x (B, K, C)``, ``m (K, J)``)."""
+    """``out[b, j, c] = sum_k x[b, k, c] m[k, j]`` (``x (B, K, C)``, ``m (K, J)``): one 2-D matmul, or for
+    few rows a broadcast product and sum."""
     b, k, c = x.shape
+    if b * k * m.shape[1] * c <= _SMALL_PRODUCT:
+        return (x[:, :, None, :] * m[None, :, :, None]).sum(1)
     return (x.transpose(1, 2).reshape(b * c, k) @ m).view(b, c, -1).transpose(1, 2)
+
+
+def _small_mm(a: torch.Tensor, m: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+    """``bias + a @ m`` for ``a (B, K)``, ``m (K, N)``: a matmul (``addmm``), except under ``torch.compile``
+    for few products, where a broadcast product and sum lets the compiler fuse it with its neighbours."""
+    if torch.compiler.is_compiling() and a.numel() * m.shape[1] <= _SMALL_PRODUCT:
+        out = (a[:, :, None] * m).sum(1)
+        return out if bias is None else out + bias
+    return a @ m if bias is None else torch.addmm(bias, a, m)
+
+
+def skew_basis(dtype: torch.dtype, device) -> torch.Tensor:
+    """``E (3, 3, 3)`` with ``(E v).sum(-1) = skew(v)`` (the cross-product matrix, ``E_ijk = -eps_ijk``):
+    a product and a sum instead of stacking nine entries."""
+    e = torch.zeros(3, 3, 3, dtype=dtype, device=device)
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        e[i, j, k], e[i, k, j] = -1.0, 1.0
+    return e
+
+
+def _vee_antisymmetric(m: torch.Tensor) -> torch.Tensor:
+    """``vee(M - M^T)`` of ``(..., 3, 3)`` matrices: ``(M21 - M12, M02 - M20, M10 - M01)``, ``(..., 3)``."""
+    a = m - m.transpose(-1, -2)
+    return a[..., [2, 0, 1], [1, 2, 0]]
+
+
+def _rodrigues(aa: torch.Tensor, basis: torch.Tensor, eye: torch.Tensor) -> torch.Tensor:
+    """:func:`~empose_core.rotations.axis_angle_to_matrix` with ``K^2 = v v^T - |v|^2 I`` in closed form
+    (no batched 3x3 matmul): ``R = (1 - b |v|^2) I + a K + b v v^T``; ``basis`` = :func:`skew_basis`,
+    ``eye`` the 3x3 identity.
+    ``(..., 3)`` rad -> ``(..., 3, 3)``."""
+    theta2 = (aa * aa).sum(-1, keepdim=True)[..., None]  # (..., 1, 1)
+    small = theta2 < 1e-6
+    safe2 = torch.where(small, torch.ones_like(theta2), theta2)
+    theta = safe2.sqrt()
+    a = torch.where(small, 1.0 - theta2 / 6.0, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24.0, (1.0 - torch.cos(theta)) / safe2)
+    k = (aa[..., None, None, :] * basis).sum(-1)
+    return (1.0 - b * theta2) * eye + a * k + b * (aa[..., :, None] * aa[..., None, :])
 
 
 def _normalise(v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -181,6 +236,9 @@ class LeanRenderer:
         cols = (idt[:, None] * 3 + torch.arange(3, device=dev)).reshape(-1)
         self.v_template = bm.v_template[idt].contiguous()
         self.shapedirs = bm.shapedirs[:, cols].contiguous()  # (K, 3n)
+        # rest joints and rest subset vertices in one product: [J | V](beta) = template + beta @ dirs
+        self.rest_template = torch.cat([self.joint_template.reshape(-1), self.v_template.reshape(-1)])
+        self.rest_shapedirs = torch.cat([self.joint_shapedirs, self.shapedirs], 1).contiguous()  # (K, 66 + 3n)
         self.posedirs = None
         if bm.has_posedirs and bm.posedirs.shape[0]:
             self.posedirs = bm.posedirs[: 9 * (nj - 1), cols].contiguous()  # body joints only
@@ -225,10 +283,13 @@ class LeanRenderer:
             self.jump_index.append(torch.tensor(anc_of, dtype=torch.long, device=dev))
             anc_of = [anc_of[a] for a in anc_of]
             span *= 2
+        self.skew_basis = skew_basis(dt, dev)
+        self.eye3 = torch.eye(3, dtype=dt, device=dev)
         self.first_sensor = torch.zeros(m, 1, dtype=dt, device=dev)
         self.first_sensor[0] = 1.0
         self.joint_shapedirs_t = self.joint_shapedirs.t().contiguous()
         self.shapedirs_t = self.shapedirs.t().contiguous()
+        self.rest_shapedirs_t = self.rest_shapedirs.t().contiguous()  # (66 + 3n, K)
         self.num_vertices = len(ids)
         self.num_sensors = m
         self.use_positions = bool(estimator.cfg.use_positions)
@@ -267,7 +328,7 @@ class LeanRenderer:
         ``X_j = sum over ancestors-or-self a of G_parent(a) (J_a - J_parent(a))`` as one matmul.
         """
         b = rloc.shape[0]
-        eye = torch.eye(3, dtype=rloc.dtype, device=rloc.device).expand(b, 1, 3, 3)
+        eye = self.eye3.expand(b, 1, 3, 3)
         g = torch.cat([rloc, eye], 1)  # slot 22 = identity (the root's "parent")
         for idx in self.jump_index:
             g = _mm33(g.index_select(1, idx), g)
@@ -287,13 +348,13 @@ class LeanRenderer:
         b = theta.shape[0]
         nj = NUM_BODY_JOINTS
         aa = theta.reshape(b, nj, 3)
-        rloc = axis_angle_to_matrix(aa)
-        jr = self.joint_template + (beta @ self.joint_shapedirs).view(b, nj, 3)
+        rloc = _rodrigues(aa, self.skew_basis, self.eye3)
+        rest = _small_mm(beta, self.rest_shapedirs, self.rest_template)
+        jr = rest[:, :nj * 3].view(b, nj, 3)
+        vrest = rest[:, nj * 3:].view(b, -1, 3)
         g, x, gp, _ = self.forward_kinematics(rloc, jr)
-        vrest = self.v_template + (beta @ self.shapedirs).view(b, -1, 3)
         if self.posedirs is not None:
-            eye = torch.eye(3, dtype=theta.dtype, device=theta.device)
-            vrest = vrest + ((rloc[:, 1:] - eye).reshape(b, -1) @ self.posedirs).view(b, -1, 3)
+            vrest = vrest + ((rloc[:, 1:] - self.eye3).reshape(b, -1) @ self.posedirs).view(b, -1, 3)
         tj = x - _mv3(g, jr)
         gt12 = torch.cat([g, tj[..., None]], -1).view(b, nj, 12)
         blend = (gt12.transpose(1, 2).reshape(b * 12, nj) @ self.weights_t).view(b, 12, -1)  # (B, 12, n)
@@ -363,8 +424,7 @@ class LeanRenderer:
         gjr = -_mtv3(g, gt)
         # ---- kinematic chain (torques) ----------------------------------------------------------
         mm = _mm33(gg, g.transpose(-1, -2))
-        tau = torch.stack([mm[..., 2, 1] - mm[..., 1, 2], mm[..., 0, 2] - mm[..., 2, 0],
-                           mm[..., 1, 0] - mm[..., 0, 1]], dim=-1)
+        tau = _vee_antisymmetric(mm)
         per_joint = torch.cat([tau + _cross(x, gt), gt], -1)  # (B, 22, 6)
         sums = _mix(per_joint, self.subtree_t)  # sums over each subtree
         s_a, s_f = sums[..., :3], sums[..., 3:]
@@ -381,7 +441,7 @@ class LeanRenderer:
         # ---- shape -------------------------------------------------------------------------------
         g_rel = _mtv3(gp, s_f)
         gjr = gjr + _mix(g_rel, self.rel_matrix)
-        g_beta = gjr.reshape(b, -1) @ self.joint_shapedirs_t + g_vrest.reshape(b, -1) @ self.shapedirs_t
+        g_beta = _small_mm(torch.cat([gjr.reshape(b, -1), g_vrest.reshape(b, -1)], -1), self.rest_shapedirs_t)
         out.grad_theta = g_theta.reshape(b, POSE_DIM)
         out.grad_beta = g_beta
         return out
@@ -392,8 +452,7 @@ class LeanRenderer:
         g_feat = (g_vrest.reshape(b, -1) @ self.posedirs.t()).view(b, NUM_BODY_JOINTS - 1, 3, 3)  # dL/dR_j
         # right perturbation dR = R [d]: dL/dd = vee(R^T gR - gR^T R)
         mm = _mm33(rloc[:, 1:].transpose(-1, -2), g_feat)
-        tau = torch.stack([mm[..., 2, 1] - mm[..., 1, 2], mm[..., 0, 2] - mm[..., 2, 0],
-                           mm[..., 1, 0] - mm[..., 0, 1]], dim=-1)
+        tau = _vee_antisymmetric(mm)
         return torch.cat([torch.zeros_like(tau[:, :1]), tau], 1)
 
 
@@ -433,9 +492,15 @@ def _fold_linear_bn(layers: list[nn.Module]) -> list[tuple[torch.Tensor, torch.T
 
 class FusedMLPPair:
     """Two :class:`~empose_core.models.layers.MLP` s with the same input and hidden sizes, evaluated
-    together (eval semantics); ``__call__(z (B, D)) -> (out_a (B, A), out_b (B, B'))``."""
+    together (eval semantics); ``__call__(z (B, D)) -> (out_a (B, A), out_b (B, B'))``.
 
-    def __init__(self, mlp_a: nn.Module, mlp_b: nn.Module, dtype: torch.dtype, device):
+    ``const_dim``: the inputs of an LGD iteration MLP are ``[x | theta, beta, grad...]`` with the
+    features ``x`` the same in every iteration; :meth:`constant` computes their part of the first
+    layer once (``b0 + x W0[:const_dim]``) and :meth:`iterate` adds the rest, so the N iterations read
+    the first ``const_dim`` rows of ``W0`` once instead of N times (same result to float rounding).
+    """
+
+    def __init__(self, mlp_a: nn.Module, mlp_b: nn.Module, dtype: torch.dtype, device, const_dim: int = 0):
         la, lb = _fold_linear_bn(list(mlp_a.net)), _fold_linear_bn(list(mlp_b.net))
         if len(la) != len(lb) or len(la) < 2 or any(a[0].shape != b[0].shape for a, b in zip(la[:-1], lb[:-1])):
             raise InputError("FusedMLPPair: the two MLPs must have the same depth and hidden sizes")
@@ -444,30 +509,46 @@ class FusedMLPPair:
         self.out_a, self.out_b = la[-1][0].shape[0], lb[-1][0].shape[0]
         self.w0 = torch.cat([la[0][0], lb[0][0]], 0).t().contiguous().to(**f)  # (D, 2H)
         self.b0 = torch.cat([la[0][1], lb[0][1]]).to(**f)
+        if not 0 <= const_dim < self.w0.shape[0]:
+            raise InputError(f"FusedMLPPair: const_dim {const_dim} out of range for {self.w0.shape[0]} inputs")
+        self.const_dim = const_dim
+        self.w0_const = self.w0[:const_dim].contiguous()  # (const_dim, 2H)
+        self.w0_var = self.w0[const_dim:].contiguous()  # (D - const_dim, 2H)
         self.slope0 = torch.cat([la[0][2].expand(self.hidden), lb[0][2].expand(self.hidden)]).to(**f)
         self.hidden_layers = []
         for (wa, ba, sa), (wb, bb, sb) in zip(la[1:-1], lb[1:-1]):
             self.hidden_layers.append((torch.stack([wa.t(), wb.t()]).contiguous().to(**f),  # (2, H, H)
                                        torch.stack([ba, bb])[:, None].to(**f),  # (2, 1, H)
                                        torch.stack([sa, sb]).reshape(2, 1, 1).to(**f)))
-        omax = max(self.out_a, self.out_b)
-        wl = torch.zeros(2, self.hidden, omax, dtype=torch.float64)
-        bl = torch.zeros(2, 1, omax, dtype=torch.float64)
-        wl[0, :, :self.out_a] = la[-1][0].t()
-        wl[1, :, :self.out_b] = lb[-1][0].t()
-        bl[0, 0, :self.out_a] = la[-1][1]
-        bl[1, 0, :self.out_b] = lb[-1][1]
-        self.w_last, self.b_last = wl.to(**f), bl.to(**f)
+        # output layers apart (no zero padding of the smaller one to read)
+        self.w_a, self.b_a = la[-1][0].t().contiguous().to(**f), la[-1][1].to(**f)  # (H, A), (A,)
+        self.w_b, self.b_b = lb[-1][0].t().contiguous().to(**f), lb[-1][1].to(**f)  # (H, B'), (B',)
 
-    def __call__(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        b = z.shape[0]
-        h = torch.nn.functional.prelu(torch.addmm(self.b0, z, self.w0), self.slope0)
-        h = h.view(b, 2, self.hidden).transpose(0, 1)
+    def _rest(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        b = h.shape[0]
+        h = torch.nn.functional.prelu(h, self.slope0).view(b, 2, self.hidden).transpose(0, 1)
         for w, bias, slope in self.hidden_layers:
             h = torch.baddbmm(bias, h, w)
             h = torch.where(h > 0, h, h * slope)
-        o = torch.baddbmm(self.b_last, h, self.w_last)
-        return o[0, :, :self.out_a], o[1, :, :self.out_b]
+        return torch.addmm(self.b_a, h[0], self.w_a), torch.addmm(self.b_b, h[1], self.w_b)
+
+    def __call__(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._rest(torch.addmm(self.b0, z, self.w0))
+
+    def constant(self, x: torch.Tensor) -> torch.Tensor:
+        """``b0 + x W0[:const_dim]`` ``(B, 2H)`` of the constant inputs ``x (B, const_dim)``."""
+        return torch.addmm(self.b0, x, self.w0_const)
+
+    def iterate(self, const: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The outputs for inputs ``[x | z]`` from ``const = constant(x)`` and ``z (B, D - const_dim)``."""
+        return self._rest(torch.addmm(const, z, self.w0_var))
+
+
+def _iteration_const_dim(pose_mlp: nn.Module, shape_mlp: nn.Module, use_gradient: bool) -> int:
+    """Width of the constant part ``x`` of an LGD iteration MLP's input ``[x, theta, beta(, grads)]``."""
+    lin = [[m for m in mlp.net if isinstance(m, nn.Linear)] for mlp in (pose_mlp, shape_mlp)]
+    per_step = lin[0][-1].out_features + lin[1][-1].out_features  # theta and beta (and their gradients)
+    return lin[0][0].in_features - per_step * (2 if use_gradient else 1)
 
 
 class LeanLSTM:
@@ -481,7 +562,7 @@ class LeanLSTM:
         self.layers = lstm.num_layers
         hdim = self.hidden = lstm.hidden_size
         perm = torch.cat([torch.arange(0, 2 * hdim), torch.arange(3 * hdim, 4 * hdim), torch.arange(2 * hdim, 3 * hdim)])
-        self.w_ih, self.w_hh, self.bias = [], [], []
+        self.w_cat, self.bias = [], []  # per layer [W_ih; W_hh]^T (D + H, 4H): one product per layer
         f = dict(dtype=dtype, device=device)
         for layer in range(self.layers):
             wi = getattr(lstm, f"weight_ih_l{layer}").detach()[perm]
@@ -489,8 +570,7 @@ class LeanLSTM:
             b = torch.zeros(4 * hdim, dtype=wi.dtype)
             if lstm.bias:
                 b = (getattr(lstm, f"bias_ih_l{layer}").detach() + getattr(lstm, f"bias_hh_l{layer}").detach())[perm]
-            self.w_ih.append(wi.t().contiguous().to(**f))
-            self.w_hh.append(wh.t().contiguous().to(**f))
+            self.w_cat.append(torch.cat([wi, wh], 1).t().contiguous().to(**f))
             self.bias.append(b.to(**f))
 
     def zero_state(self, b: int, dtype: torch.dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -506,8 +586,7 @@ class LeanLSTM:
         hdim = self.hidden
         inp = x
         for layer in range(self.layers):
-            gates = torch.addmm(self.bias[layer], inp, self.w_ih[layer])
-            gates = torch.addmm(gates, h0[layer], self.w_hh[layer])
+            gates = torch.addmm(self.bias[layer], torch.cat([inp, h0[layer]], -1), self.w_cat[layer])
             sig = torch.sigmoid(gates[:, :3 * hdim])
             gg = torch.tanh(gates[:, 3 * hdim:])
             c = torch.addcmul(sig[:, hdim:2 * hdim] * c0[layer], sig[:, :hdim], gg)
@@ -564,7 +643,8 @@ class LeanModel:
                 self.init_w, self.init_b = w.t().contiguous().to(**f), b.to(**f)
             else:
                 self.init_mlps = FusedMLPPair(net.pose_init, net.shape_init, **f)
-            self.iter_mlps = FusedMLPPair(net.pose_iter, net.shape_iter, **f)
+            const_dim = _iteration_const_dim(net.pose_iter, net.shape_iter, self.use_gradient)
+            self.iter_mlps = FusedMLPPair(net.pose_iter, net.shape_iter, **f, const_dim=const_dim)
         else:
             self.num_iterations = 0
 
@@ -620,12 +700,13 @@ class LeanModel:
         beta = torch.where(fixed, mean_beta + dev, beta0)
         keep = (~fixed).to(beta.dtype)
         r = self.renderer
+        const = self.iter_mlps.constant(x) if self.num_iterations else None
         for _ in range(self.num_iterations):
-            z = [x, theta, beta]
+            z = [theta, beta]
             if self.use_gradient:
                 res = r.render(theta, beta, pos, rot, mask, grad=True)
                 z += [res.grad_theta, res.grad_beta]
-            d_theta, d_beta = self.iter_mlps(torch.cat(z, -1))
+            d_theta, d_beta = self.iter_mlps.iterate(const, torch.cat(z, -1))
             theta = theta + self.step_size * d_theta
             beta = beta + self.step_size * d_beta * keep
         fin = r.render(theta, beta, pos, rot, mask)
@@ -644,12 +725,13 @@ class LeanModel:
             beta = fixed_beta
         r = self.renderer
         alpha = self.step_size if self.iter_mlps is not None else 0.0
+        const = self.iter_mlps.constant(x) if self.num_iterations else None
         for _ in range(self.num_iterations):
-            z = [x, theta, beta]
+            z = [theta, beta]
             if self.use_gradient:
                 res = r.render(theta, beta, positions, rotations, mask, grad=True)
                 z += [res.grad_theta, res.grad_beta]
-            d_theta, d_beta = self.iter_mlps(torch.cat(z, -1))
+            d_theta, d_beta = self.iter_mlps.iterate(const, torch.cat(z, -1))
             theta = theta + alpha * d_theta
             if fixed_beta is None:
                 beta = beta + alpha * d_beta

@@ -23,9 +23,9 @@ import torch
 from empose_core.errors import InputError
 from empose_core.models.lgd import POSE_DIM
 from empose_core.models.two_stage import NUM_JOINTS, joint_inputs_features
-from empose_core.rotations import axis_angle_to_matrix
-from empose_core.streaming.fast import (_LOSS_EPS, FusedMLPPair, LeanLSTM, LeanModel, LeanRenderer, _cross, _mix,
-                                        _mm33, _mtv3)
+from empose_core.streaming.fast import (_LOSS_EPS, FusedMLPPair, LeanLSTM, LeanModel, LeanRenderer, _cross,
+                                        _iteration_const_dim, _mix, _mm33, _mtv3, _rodrigues, _small_mm,
+                                        _vee_antisymmetric)
 from empose_core.streaming.types import BodyEstimate, TrackerInput
 
 
@@ -55,8 +55,8 @@ def joint_loss_render(r: LeanRenderer, theta: torch.Tensor, beta: torch.Tensor, 
     """
     b = theta.shape[0]
     aa = theta.reshape(b, NUM_JOINTS, 3)
-    rloc = axis_angle_to_matrix(aa)
-    jr = r.joint_template + (beta @ r.joint_shapedirs).view(b, NUM_JOINTS, 3)
+    rloc = _rodrigues(aa, r.skew_basis, r.eye3)
+    jr = _small_mm(beta, r.joint_shapedirs, r.joint_template.reshape(-1)).view(b, NUM_JOINTS, 3)
     g, x, gp, _ = r.forward_kinematics(rloc, jr)
     out = JointRender(x, g)
     if not grad:
@@ -68,8 +68,7 @@ def joint_loss_render(r: LeanRenderer, theta: torch.Tensor, beta: torch.Tensor, 
     gx = dp / ep[..., None]
     gg = dr / er[..., None, None]
     mm = _mm33(gg, g.transpose(-1, -2))
-    tau = torch.stack([mm[..., 2, 1] - mm[..., 1, 2], mm[..., 0, 2] - mm[..., 2, 0],
-                       mm[..., 1, 0] - mm[..., 0, 1]], dim=-1)
+    tau = _vee_antisymmetric(mm)
     sums = _mix(torch.cat([tau + _cross(x, gx), gx], -1), r.subtree_t)
     s_a, s_f = sums[..., :3], sums[..., 3:]
     g_local = _mtv3(g, s_a - _cross(x, s_f))
@@ -81,7 +80,7 @@ def joint_loss_render(r: LeanRenderer, theta: torch.Tensor, beta: torch.Tensor, 
     t1 = _cross(aa, g_local)
     out.grad_theta = (g_local + ca * t1 + cb * _cross(aa, t1)).reshape(b, POSE_DIM)
     gjr = _mix(_mtv3(gp, s_f), r.rel_matrix)
-    out.grad_beta = gjr.reshape(b, -1) @ r.joint_shapedirs_t
+    out.grad_beta = _small_mm(gjr.reshape(b, -1), r.joint_shapedirs_t)
     return out
 
 
@@ -122,7 +121,9 @@ class LeanTwoStage(LeanModel):
         self.step_size = float(lc.step_size)
         self.use_gradient = bool(lc.use_gradient)
         self.init_mlps = FusedMLPPair(net.ik.pose_init, net.ik.shape_init, **f)
-        self.iter_mlps = FusedMLPPair(net.ik.pose_iter, net.ik.shape_iter, **f)
+        self.iter_mlps = FusedMLPPair(net.ik.pose_iter, net.ik.shape_iter, **f,
+                                      const_dim=_iteration_const_dim(net.ik.pose_iter, net.ik.shape_iter,
+                                                                     self.use_gradient))
         self.mapper = net.mapper
 
     @property
@@ -150,12 +151,13 @@ class LeanTwoStage(LeanModel):
         b = xik.shape[0]
         tj = xik[:, :NUM_JOINTS * 3].reshape(b, NUM_JOINTS, 3)
         tr = xik[:, NUM_JOINTS * 3:].reshape(b, NUM_JOINTS, 3, 3)
+        const = self.iter_mlps.constant(xik) if self.num_iterations else None
         for _ in range(self.num_iterations):
-            z = [xik, theta, beta]
+            z = [theta, beta]
             if self.use_gradient:
                 res = joint_loss_render(self.renderer, theta, beta, tj, tr, grad=True)
                 z += [res.grad_theta, res.grad_beta]
-            d_theta, d_beta = self.iter_mlps(torch.cat(z, -1))
+            d_theta, d_beta = self.iter_mlps.iterate(const, torch.cat(z, -1))
             theta = theta + self.step_size * d_theta
             beta = beta + self.step_size * d_beta * keep
         return theta, beta

@@ -245,11 +245,16 @@ class Pipeline:
         """SIGINT to the sensor, then (after the estimator drained) SIGTERM to the estimator."""
         self.sensor.send_signal(signal.SIGINT)
         rc_s = self.sensor.wait(20)
-        n = -1
-        end = time.monotonic() + 10
-        while time.monotonic() < end and len(self.estimates) != n:  # let the estimator drain its queue
-            n = len(self.estimates)
-            time.sleep(0.5)
+        # let the estimator drain its queue: until the last tracker frame has its estimate, or no
+        # progress for 3 s (a busy CI machine can stall the estimator for longer than a frame burst)
+        last = max((f for f, _ in self.tracker_frames), default=None)
+        n, idle_since, end = len(self.estimates), time.monotonic(), time.monotonic() + 30
+        while time.monotonic() < end and last is not None and last not in {e[0] for e in self.estimates}:
+            if len(self.estimates) != n:
+                n, idle_since = len(self.estimates), time.monotonic()
+            elif time.monotonic() - idle_since > 3.0:
+                break
+            time.sleep(0.1)
         self.estimator.send_signal(signal.SIGTERM)
         rc_e = self.estimator.wait(20)
         return rc_s, rc_e, self.log("sensor"), self.log("estimator")

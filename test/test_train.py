@@ -67,6 +67,12 @@ def test_every_shipped_config_loads_with_its_table_values():
         if name.startswith("paper_"):
             assert (cfg.model.normalisation, cfg.model.use_mask, cfg.data.noise) == ("paper", False, "paper")
             assert cfg.model.faithful_leaked_recon == cfg.model.is_lgd
+        elif name.startswith("two_stage_"):  # the denoiser's stages (docs/two-stage.md)
+            if "_mapper" in name:
+                assert (cfg.model.kind, cfg.model.causal, cfg.data.noise) == ("joint_mapper", True, "joint_mapper")
+            else:
+                assert (cfg.model.kind, cfg.data.noise, cfg.data.ik_inputs) == ("lgd_ik", "none", True)
+            assert cfg.model.normalisation == "deploy"
         else:
             assert (cfg.model.normalisation, cfg.model.use_mask, cfg.data.noise) == \
                 ("deploy", True, "realistic_dropouts")

@@ -213,7 +213,12 @@ def body_model_data_from_arrays(arrays: Mapping[str, Any], *, label: str = "mode
     shapedirs = _float(arrays, "shapedirs", label)
     if shapedirs.ndim != 3 or shapedirs.shape[:2] != (nv, 3):
         raise ModelFileError(f"{label}: key 'shapedirs' has shape {shapedirs.shape}, expected ({nv}, 3, K)")
-    posedirs = _float(arrays, "posedirs", label)
+    raw = arrays["posedirs"]
+    if isinstance(raw, np.ndarray) and raw.ndim == 3 and raw.dtype.kind == "f" and raw.size and not np.any(raw):
+        # all-zero pose correctives (the embedded default): skip the float64 copy (~150 MB, 0.3 s)
+        posedirs = np.broadcast_to(np.float64(0.0), raw.shape)
+    else:
+        posedirs = _float(arrays, "posedirs", label)
     if posedirs.ndim != 3 or posedirs.shape[:2] != (nv, 3):
         raise ModelFileError(f"{label}: key 'posedirs' has shape {posedirs.shape}, expected ({nv}, 3, P)")
     model_type = detect_model_type(posedirs.shape[2], nj, label)

@@ -298,7 +298,7 @@ def _register_bag_eval(subparsers: Any) -> None:
     p.add_argument("--params-file", action="append", default=[], metavar="YAML",
                    help="ROS 2 parameter file for empose_estimator (repeatable)")
     p.add_argument("--threads", type=int, default=None, metavar="N",
-                   help="torch threads (default: the parameter 'threads', 1)")
+                   help="torch threads (default: --param threads:=N, else the CPUs, at most 4)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout (no table, no bar)")
     p.add_argument("--plots", metavar="DIR", default=None, help="write PNG plots (per action, over time, per joint)")
     p.add_argument("--compression", choices=("none", "lz4", "zstd"), default="zstd", help="output bag compression")

@@ -407,7 +407,17 @@ def resolve_params(model: str | None, params: Mapping[str, Any] | None, calibrat
         values["calibration"] = "" if calibration.lower() == "none" else calibration
     if threads is not None:
         values["threads"] = threads
+    # offline: use the machine (the live node's default of 1 thread is for latency next to other nodes)
+    values.setdefault("threads", offline_threads())
     return resolve(EstimatorParams, values, "bag-eval parameters")
+
+
+def offline_threads() -> int:
+    """Default torch threads of an offline bag evaluation: the CPUs, at most 4 (batch-1 LSTM steps
+    do not scale further)."""
+    import os
+
+    return max(1, min(os.cpu_count() or 1, 4))
 
 
 def bag_eval(in_bag: str | os.PathLike, out_bag: str | os.PathLike | None = None, *, model: str | None = None,
@@ -425,7 +435,8 @@ def bag_eval(in_bag: str | os.PathLike, out_bag: str | os.PathLike | None = None
         params: estimator-node parameters (:class:`~empose_ros.params.EstimatorParams` names).
         calibration: ``<subject>_offsets.npz``, or ``'none'``; default: the parameter, else the subject's file
             next to the bag (:func:`find_calibration`), else none.
-        threads: torch threads of the estimator (default: the parameter ``threads``).
+        threads: torch threads of the estimator (default: ``--param threads:=N``, else
+            :func:`offline_threads`).
         split: the split of the headline numbers (``all``, ``avail``, ``miss``).
         tracker_topic, gt_topic: see :func:`~empose_ros.bag.reader.read_bag`.
         compression: chunk compression of the output bag.

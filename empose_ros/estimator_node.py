@@ -65,7 +65,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -107,6 +107,30 @@ def _quat_np(m: np.ndarray) -> np.ndarray:
     from empose_core.rotations import matrix_to_quaternion
 
     return matrix_to_quaternion(torch.from_numpy(np.ascontiguousarray(m, dtype=np.float64))).numpy()
+
+
+def output_frames(p: EstimatorParams, joint_names: Sequence[str]) -> tuple[tuple[str, ...], tuple[str, ...], str]:
+    """TF child frames of the joints, their parents (the root's parent is the tracker frame) and the
+    URDF root frame, for the given parameters."""
+    children = tuple(p.tf_prefix + n for n in joint_names)
+    parents = (p.tracker_frame,) + tuple(p.tf_prefix + joint_names[k] for k in SMPL_BODY_PARENTS[1:len(joint_names)])
+    return children, parents, p.urdf_frame_prefix + "pelvis"
+
+
+def teleop_transform(p: EstimatorParams) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation ``(3, 3)`` and translation ``(3,)`` (m) taking tracker-frame (SMPL, y-up) points to
+    the teleop frame: identity for the tracker frame itself, the SMPL -> REP-103 rotation for the EM
+    source frame, and ``teleop_transform`` on top of that for any other frame."""
+    if p.teleop_frame == p.tracker_frame:
+        return np.eye(3), np.zeros(3)
+    r, t = SMPL_TO_REP103_ROTATION.copy(), np.zeros(3)
+    if p.teleop_frame != p.em_source_frame:
+        from empose_core.rotations import quaternion_to_matrix
+
+        xyz, q = parse_pose(p.teleop_transform, "teleop_transform")
+        r_te = quaternion_to_matrix(torch.tensor(q, dtype=torch.float64)).numpy()
+        r, t = r_te @ r, np.array(xyz)
+    return r, t
 
 
 def make_estimator(p: EstimatorParams) -> Any:
@@ -176,20 +200,8 @@ class EstimatorNode:
         self.urdf_joint_names = URDF_JOINT_NAMES
 
         # frames
-        self.tf_children = tuple(p.tf_prefix + n for n in self.joint_names)
-        self.tf_parents = (p.tracker_frame,) + tuple(p.tf_prefix + self.joint_names[k] for k in SMPL_BODY_PARENTS[1:])
-        self.urdf_root_frame = p.urdf_frame_prefix + "pelvis"
-        if p.teleop_frame == p.tracker_frame:
-            r, t = np.eye(3), np.zeros(3)
-        else:
-            r, t = SMPL_TO_REP103_ROTATION.copy(), np.zeros(3)
-            if p.teleop_frame != p.em_source_frame:
-                xyz, q = parse_pose(p.teleop_transform, "teleop_transform")
-                from empose_core.rotations import quaternion_to_matrix
-
-                r_te = quaternion_to_matrix(torch.tensor(q, dtype=torch.float64)).numpy()
-                r, t = r_te @ r, np.array(xyz)
-        self.teleop_r, self.teleop_t = r, t
+        self.tf_children, self.tf_parents, self.urdf_root_frame = output_frames(p, self.joint_names)
+        self.teleop_r, self.teleop_t = teleop_transform(p)
         self.teleop_idx = tuple(self.joint_names.index(n) for n in TELEOP_JOINTS)
 
         # publishers

@@ -32,8 +32,8 @@ from empose_ros import qos as Q
 from empose_ros.bag.cdr import CdrBuilder, Template, split_stamps
 from empose_ros.estimator_node import (BODY_ESTIMATE, DIAGNOSTIC_ARRAY, JOINT_STATE, MARKER_ARRAY,
                                        MARKER_LINE_LIST, MARKER_SPHERE_LIST, NUM_JOINTS, POSE_STAMPED,
-                                       SMPL_TO_REP103_QUATERNION, SMPL_TO_REP103_ROTATION, STRING, TELEOP_JOINTS,
-                                       TF_MESSAGE, URDF_CHECK_PERIOD_NS)
+                                       SMPL_TO_REP103_QUATERNION, STRING, TELEOP_JOINTS,
+                                       TF_MESSAGE, URDF_CHECK_PERIOD_NS, output_frames, teleop_transform)
 from empose_ros.params import ESTIMATOR_NODE_NAME, EstimatorParams, parse_pose
 from empose_ros.runtime import NS_PER_S, resolve_topic
 
@@ -105,20 +105,8 @@ class EstimatorOutputs:
         self.model_sensors = tuple(model_sensors)
         self.joint_names = tuple(SMPL_BODY_JOINT_NAMES[:NUM_JOINTS])
         self.urdf_joint_names = tuple(URDF_JOINT_NAMES)
-        self.tf_children = tuple(p.tf_prefix + n for n in self.joint_names)
-        self.tf_parents = (p.tracker_frame,) + tuple(p.tf_prefix + self.joint_names[k] for k in SMPL_BODY_PARENTS[1:])
-        self.urdf_root_frame = p.urdf_frame_prefix + "pelvis"
-        if p.teleop_frame == p.tracker_frame:
-            r, t = np.eye(3), np.zeros(3)
-        else:
-            r, t = SMPL_TO_REP103_ROTATION.copy(), np.zeros(3)
-            if p.teleop_frame != p.em_source_frame:
-                from empose_core.rotations import quaternion_to_matrix
-
-                xyz, q = parse_pose(p.teleop_transform, "teleop_transform")
-                r_te = quaternion_to_matrix(torch.tensor(q, dtype=torch.float64)).numpy()
-                r, t = r_te @ r, np.array(xyz)
-        self.teleop_r, self.teleop_t = r, t
+        self.tf_children, self.tf_parents, self.urdf_root_frame = output_frames(p, self.joint_names)
+        self.teleop_r, self.teleop_t = teleop_transform(p)
         self.teleop_idx = [self.joint_names.index(n) for n in TELEOP_JOINTS]
         res = lambda n: resolve_topic(n, namespace, node_name)  # noqa: E731
         out = Q.publisher_qos(p.output_qos_depth, p.output_qos_reliability)

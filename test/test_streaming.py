@@ -140,17 +140,10 @@ def test_lean_gradient_with_pose_correctives(tmp_path):
 # streaming == the causal model evaluated offline
 
 
-def test_streaming_equals_library_estimator_on_the_same_frames():
-    est = tiny_estimator("6")
-    off = random_subject_offsets(4)
-    meas = recording(50, seed=3, offsets=off)
-    mask = meas.mask.clone()
-    mask[10:20, 2] = False  # a missing arm sensor: zero-filled input, dropped from the gradient
-    mask[25:30, 0] = False  # the back sensor: the reference frame is held
-    se = StreamingEstimator(est, calibration=off, shape_warmup_s=math.inf, transition_frames=0)
-    outs = stream(se, frames_of(meas, mask=mask))
-    assert all(o.valid for o in outs)
-    # the library path: deploy-normalise the whole stream (causal), Estimator.forward one frame at a time
+def library_per_frame(est, meas: SensorMeasurements, mask: torch.Tensor, off):
+    """The library path: deploy-normalise the whole stream (causal), then ``Estimator.forward`` one
+    frame at a time with the state carried; returns theta ``(T, 66)``, beta ``(T, 10)``, the batch
+    and the normalisation frame."""
     pn, rn, mn, frame = deploy_normalise(meas.positions[None], meas.rotations[None], mask[None], 0)
     batch = {"positions": pn, "rotations": rn, "mask": mn, "frame_valid": frame.valid,
              "offset_t": off.means.float()[None], "offset_r": off.r.float()[None]}
@@ -162,7 +155,21 @@ def test_streaming_equals_library_estimator_on_the_same_frames():
             state = out["state"]
             theta.append(out["theta"][0, 0])
             beta.append(out["beta"][0, 0])
-        theta, beta = torch.stack(theta), torch.stack(beta)
+    return torch.stack(theta), torch.stack(beta), batch, frame
+
+
+def test_streaming_equals_library_estimator_on_the_same_frames():
+    est = tiny_estimator("6")
+    off = random_subject_offsets(4)
+    meas = recording(50, seed=3, offsets=off)
+    mask = meas.mask.clone()
+    mask[10:20, 2] = False  # a missing arm sensor: zero-filled input, dropped from the gradient
+    mask[25:30, 0] = False  # the back sensor: the reference frame is held
+    se = StreamingEstimator(est, calibration=off, shape_warmup_s=math.inf, transition_frames=0)
+    outs = stream(se, frames_of(meas, mask=mask))
+    assert all(o.valid for o in outs)
+    theta, beta, batch, frame = library_per_frame(est, meas, mask, off)
+    with torch.no_grad():
         # one call over all frames with the shape averaging off is the same causal model
         est.net.cfg.average_shape = False
         whole = est(batch)

@@ -22,7 +22,8 @@ from empose_core.streaming import LeanRenderer, StreamingEstimator
 from empose_core.streaming.two_stage import TwoStageFallback, joint_loss_render
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_streaming import RATE, assert_outputs_close, frames_of, recording, stacked, stream, tiny_estimator  # noqa: E402
+from test_streaming import (RATE, assert_outputs_close, frames_of, library_per_frame, recording, stacked,  # noqa: E402
+                            stream, tiny_estimator)
 
 MAPPER = {"kind": "joint_mapper", "sensors": "12", "hidden": 16, "num_layers": 2, "causal": True}
 IK = {"kind": "lgd_ik", "sensors": "12", "hidden": 16, "num_blocks": 1, "num_iterations": 2}
@@ -183,18 +184,7 @@ def test_two_stage_streaming_equals_library_estimator_per_frame():
     se = StreamingEstimator(est, calibration=off, shape_warmup_s=math.inf, transition_frames=0)
     outs = stream(se, frames_of(meas, mask=mask))
     assert all(o.valid and o.path == "two_stage" for o in outs)
-    pn, rn, mn, frame = deploy_normalise(meas.positions[None], meas.rotations[None], mask[None], 0)
-    batch = {"positions": pn, "rotations": rn, "mask": mn, "frame_valid": frame.valid,
-             "offset_t": off.means.float()[None], "offset_r": off.r.float()[None]}
-    state, theta, beta = None, [], []
-    with torch.no_grad():
-        for t in range(pn.shape[1]):
-            b = {k: (v if k.startswith("offset") else v[:, t:t + 1]) for k, v in batch.items()}
-            out = est(b, state)
-            state = out["state"]
-            theta.append(out["theta"][0, 0])
-            beta.append(out["beta"][0, 0])
-    theta, beta = torch.stack(theta), torch.stack(beta)
+    theta, beta, _, _ = library_per_frame(est, meas, mask, off)
     torch.testing.assert_close(stacked(outs, "pose")[:, 1:].reshape(-1, 63), theta[:, 3:], atol=2e-5, rtol=0)
     torch.testing.assert_close(stacked(outs, "betas"), beta, atol=2e-5, rtol=0)
 

@@ -133,6 +133,21 @@ def teleop_transform(p: EstimatorParams) -> tuple[np.ndarray, np.ndarray]:
     return r, t
 
 
+def static_transforms(p: EstimatorParams, stamp: int) -> list:
+    """The ``/tf_static`` transforms (``StampedTransform`` list): EM source -> tracker (SMPL) frame
+    alignment and world -> EM source, each if configured; ``stamp`` in ns."""
+    from empose_ros.msgs.convert import StampedTransform
+
+    tfs = []
+    if p.publish_alignment:
+        tfs.append(StampedTransform(stamp, p.em_source_frame, p.tracker_frame, np.zeros(3),
+                                    np.array(SMPL_TO_REP103_QUATERNION)))
+    if p.world_frame:
+        xyz, q = parse_pose(p.world_to_em_source, "world_to_em_source")
+        tfs.append(StampedTransform(stamp, p.world_frame, p.em_source_frame, np.array(xyz), np.array(q)))
+    return tfs
+
+
 def make_estimator(p: EstimatorParams) -> Any:
     """The :class:`~empose_core.streaming.StreamingEstimator` the parameters describe.
 
@@ -271,17 +286,9 @@ class EstimatorNode:
 
     # -- static outputs ---------------------------------------------------------------------------------
     def _publish_static(self) -> None:
-        from empose_ros.msgs.convert import StampedTransform, tf_message
+        from empose_ros.msgs.convert import tf_message
 
-        p = self.p
-        stamp = max(self.rt.clock.now_ns(), 0)
-        tfs = []
-        if p.publish_alignment:
-            tfs.append(StampedTransform(stamp, p.em_source_frame, p.tracker_frame, np.zeros(3),
-                                        np.array(SMPL_TO_REP103_QUATERNION)))
-        if p.world_frame:
-            xyz, q = parse_pose(p.world_to_em_source, "world_to_em_source")
-            tfs.append(StampedTransform(stamp, p.world_frame, p.em_source_frame, np.array(xyz), np.array(q)))
+        tfs = static_transforms(self.p, max(self.rt.clock.now_ns(), 0))
         if tfs:
             self.pub_static.publish(tf_message(tfs))
 

@@ -161,6 +161,30 @@ def _vee_antisymmetric(m: torch.Tensor) -> torch.Tensor:
     return a[..., [2, 0, 1], [1, 2, 0]]
 
 
+def _chain_backward(g: torch.Tensor, x: torch.Tensor, gg: torch.Tensor, gx: torch.Tensor,
+                    subtree_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Kinematic-chain backward with torques (module docstring): the gradients ``gg (B, 22, 3, 3)``
+    of the global rotations ``g`` and ``gx (B, 22, 3)`` of the posed joints ``x`` -> the local
+    rotation gradients ``(B, 22, 3)`` (joint frames) and the subtree force sums ``s_f (B, 22, 3)``
+    (for the shape gradient)."""
+    tau = _vee_antisymmetric(_mm33(gg, g.transpose(-1, -2)))
+    sums = _mix(torch.cat([tau + _cross(x, gx), gx], -1), subtree_t)  # sums over each subtree
+    s_a, s_f = sums[..., :3], sums[..., 3:]
+    return _mtv3(g, s_a - _cross(x, s_f)), s_f
+
+
+def _axis_angle_backward(aa: torch.Tensor, g_local: torch.Tensor) -> torch.Tensor:
+    """Local-rotation gradients ``(..., 3)`` to axis-angle gradients: the transposed right Jacobian
+    ``g + a aa x g + b aa x (aa x g)`` (series near zero)."""
+    phi2 = (aa * aa).sum(-1, keepdim=True)
+    small = phi2 < 1e-6
+    phi = torch.where(small, torch.ones_like(phi2), phi2).sqrt()
+    ca = torch.where(small, 0.5 - phi2 / 24.0, (1.0 - torch.cos(phi)) / (phi * phi))
+    cb = torch.where(small, 1.0 / 6.0 - phi2 / 120.0, (phi - torch.sin(phi)) / (phi * phi * phi))
+    t1 = _cross(aa, g_local)
+    return g_local + ca * t1 + cb * _cross(aa, t1)
+
+
 def _rodrigues(aa: torch.Tensor, basis: torch.Tensor, eye: torch.Tensor) -> torch.Tensor:
     """:func:`~empose_core.rotations.axis_angle_to_matrix` with ``K^2 = v v^T - |v|^2 I`` in closed form
     (no batched 3x3 matmul): ``R = (1 - b |v|^2) I + a K + b v v^T``; ``basis`` = :func:`skew_basis`,
@@ -423,21 +447,10 @@ class LeanRenderer:
         gg = g_gt[..., :3] - gt[..., :, None] * jr[..., None, :]
         gjr = -_mtv3(g, gt)
         # ---- kinematic chain (torques) ----------------------------------------------------------
-        mm = _mm33(gg, g.transpose(-1, -2))
-        tau = _vee_antisymmetric(mm)
-        per_joint = torch.cat([tau + _cross(x, gt), gt], -1)  # (B, 22, 6)
-        sums = _mix(per_joint, self.subtree_t)  # sums over each subtree
-        s_a, s_f = sums[..., :3], sums[..., 3:]
-        g_local = _mtv3(g, s_a - _cross(x, s_f))
+        g_local, s_f = _chain_backward(g, x, gg, gt, self.subtree_t)
         if self.posedirs is not None:
             g_local = g_local + self._posedirs_grad(rloc, g_vrest)
-        phi2 = (aa * aa).sum(-1, keepdim=True)
-        small = phi2 < 1e-6
-        phi = torch.where(small, torch.ones_like(phi2), phi2).sqrt()
-        ca_ = torch.where(small, 0.5 - phi2 / 24.0, (1.0 - torch.cos(phi)) / (phi * phi))
-        cb_ = torch.where(small, 1.0 / 6.0 - phi2 / 120.0, (phi - torch.sin(phi)) / (phi * phi * phi))
-        t1 = _cross(aa, g_local)
-        g_theta = g_local + ca_ * t1 + cb_ * _cross(aa, t1)
+        g_theta = _axis_angle_backward(aa, g_local)
         # ---- shape -------------------------------------------------------------------------------
         g_rel = _mtv3(gp, s_f)
         gjr = gjr + _mix(g_rel, self.rel_matrix)

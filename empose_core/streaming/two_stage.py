@@ -23,9 +23,9 @@ import torch
 from empose_core.errors import InputError
 from empose_core.models.lgd import POSE_DIM
 from empose_core.models.two_stage import NUM_JOINTS, joint_inputs_features
-from empose_core.streaming.fast import (_LOSS_EPS, FusedMLPPair, LeanLSTM, LeanModel, LeanRenderer, _cross,
-                                        _iteration_const_dim, _mix, _mm33, _mtv3, _rodrigues, _small_mm,
-                                        _vee_antisymmetric)
+from empose_core.streaming.fast import (_LOSS_EPS, FusedMLPPair, LeanLSTM, LeanModel, LeanRenderer,
+                                        _axis_angle_backward, _chain_backward, _iteration_const_dim, _mix, _mtv3,
+                                        _rodrigues, _small_mm)
 from empose_core.streaming.types import BodyEstimate, TrackerInput
 
 
@@ -67,18 +67,8 @@ def joint_loss_render(r: LeanRenderer, theta: torch.Tensor, beta: torch.Tensor, 
     er = ((dr * dr).sum((-1, -2)) + _LOSS_EPS).sqrt()
     gx = dp / ep[..., None]
     gg = dr / er[..., None, None]
-    mm = _mm33(gg, g.transpose(-1, -2))
-    tau = _vee_antisymmetric(mm)
-    sums = _mix(torch.cat([tau + _cross(x, gx), gx], -1), r.subtree_t)
-    s_a, s_f = sums[..., :3], sums[..., 3:]
-    g_local = _mtv3(g, s_a - _cross(x, s_f))
-    phi2 = (aa * aa).sum(-1, keepdim=True)
-    small = phi2 < 1e-6
-    phi = torch.where(small, torch.ones_like(phi2), phi2).sqrt()
-    ca = torch.where(small, 0.5 - phi2 / 24.0, (1.0 - torch.cos(phi)) / (phi * phi))
-    cb = torch.where(small, 1.0 / 6.0 - phi2 / 120.0, (phi - torch.sin(phi)) / (phi * phi * phi))
-    t1 = _cross(aa, g_local)
-    out.grad_theta = (g_local + ca * t1 + cb * _cross(aa, t1)).reshape(b, POSE_DIM)
+    g_local, s_f = _chain_backward(g, x, gg, gx, r.subtree_t)
+    out.grad_theta = _axis_angle_backward(aa, g_local).reshape(b, POSE_DIM)
     gjr = _mix(_mtv3(gp, s_f), r.rel_matrix)
     out.grad_beta = _small_mm(gjr.reshape(b, -1), r.joint_shapedirs_t)
     return out

@@ -32,9 +32,9 @@ from empose_ros import qos as Q
 from empose_ros.bag.cdr import CdrBuilder, Template, split_stamps
 from empose_ros.estimator_node import (BODY_ESTIMATE, DIAGNOSTIC_ARRAY, JOINT_STATE, MARKER_ARRAY,
                                        MARKER_LINE_LIST, MARKER_SPHERE_LIST, NUM_JOINTS, POSE_STAMPED,
-                                       SMPL_TO_REP103_QUATERNION, STRING, TELEOP_JOINTS,
-                                       TF_MESSAGE, URDF_CHECK_PERIOD_NS, output_frames, teleop_transform)
-from empose_ros.params import ESTIMATOR_NODE_NAME, EstimatorParams, parse_pose
+                                       STRING, TELEOP_JOINTS,
+                                       TF_MESSAGE, URDF_CHECK_PERIOD_NS, output_frames, static_transforms, teleop_transform)
+from empose_ros.params import ESTIMATOR_NODE_NAME, EstimatorParams
 from empose_ros.runtime import NS_PER_S, resolve_topic
 
 _PARENTS = np.array(SMPL_BODY_PARENTS)
@@ -159,17 +159,9 @@ class EstimatorOutputs:
 
     # ------------------------------------------------------------------------------------------------------
     def _tf_static(self, stamp: int) -> bytes:
-        from empose_ros.msgs.convert import StampedTransform, serialize, tf_message
+        from empose_ros.msgs.convert import serialize, tf_message
 
-        p = self.p
-        tfs = []
-        if p.publish_alignment:
-            tfs.append(StampedTransform(stamp, p.em_source_frame, p.tracker_frame, np.zeros(3),
-                                        np.array(SMPL_TO_REP103_QUATERNION)))
-        if p.world_frame:
-            xyz, q = parse_pose(p.world_to_em_source, "world_to_em_source")
-            tfs.append(StampedTransform(stamp, p.world_frame, p.em_source_frame, np.array(xyz), np.array(q)))
-        return serialize(tf_message(tfs), TF_MESSAGE)
+        return serialize(tf_message(static_transforms(self.p, stamp)), TF_MESSAGE)
 
     def _urdf_update(self, betas: np.ndarray, state: dict, force: bool = False,
                      rest: np.ndarray | None = None) -> str | None:

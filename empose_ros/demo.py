@@ -63,7 +63,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--model", default="lgd_rnn_12", metavar="NAME|CKPT", help="model (default lgd_rnn_12)")
     p.add_argument("--force", action="store_true", help="replace the outputs of an earlier run in --out")
     p.add_argument("--no-gif", action="store_true", help="skip the animated GIF (the PNG is still drawn)")
-    p.add_argument("--threads", type=int, default=None, metavar="N", help="torch threads (default 1)")
+    p.add_argument("--threads", type=int, default=None, metavar="N", help="torch threads of the offline run (default: the CPUs, at most 4; --live: 1)")
     p.add_argument("--live", action="store_true", help="run the sensor and estimator nodes live over DDS")
     p.add_argument("--duration", type=float, default=20.0, metavar="S", help="--live: seconds to run (default 20)")
     p.add_argument("--rate", type=float, default=60.0, metavar="HZ", help="--live: sensor rate (default 60 Hz)")

@@ -161,7 +161,7 @@ def make_estimator(p: EstimatorParams) -> Any:
                          "directory or a shipped checkpoint name (e.g. model:=runs/lgd_rnn_12)")
     kw = dict(calibration=p.calibration or None, sensors=p.sensors or None, device=p.device, threads=p.threads,
               shape_warmup_s=p.shape_warmup_s, reset_gap_s=p.reset_gap_s, bad_reading=p.bad_reading,
-              compile=p.compile)
+              compile=p.compile, weights=p.weights)
     fallback = None
     if p.fallback_model:
         from empose_core.streaming.two_stage import TwoStageFallback

@@ -593,3 +593,10 @@ def test_bench_models_structure(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["rows"][0]["model"] == "lgd_rnn_6_smoke" and "speedup" not in out["rows"][0]
     assert main(["bench", "models", "--models", "no_such_model", "--frames", "4"]) == 2
+    res = run_models_bench(["lgd_rnn_6_smoke", "resnet_6_smoke"], frames=4, offline_frames=16, reference=False,
+                           threads=(1,), int8=True)
+    lgd, resnet = res["rows"]
+    assert lgd["stream_int8_p50_ms"] <= lgd["stream_int8_p99_ms"] and set(lgd["int8_joint_diff_mm"]) == {
+        "mean", "p99", "max"}
+    assert resnet["int8"] is None and "stream_int8" not in resnet
+    assert "int8 weights" in format_table(res)

@@ -29,16 +29,19 @@ MAPPER = {"kind": "joint_mapper", "sensors": "12", "hidden": 16, "num_layers": 2
 IK = {"kind": "lgd_ik", "sensors": "12", "hidden": 16, "num_blocks": 1, "num_iterations": 2}
 
 
-def tiny_two_stage(seed: int = 0, dtype=torch.float32, sensors: str = "12"):
+def tiny_two_stage(seed: int = 0, dtype=torch.float32, sensors: str = "12", analytic_init: bool = False):
     torch.manual_seed(seed)
-    cfg = ModelConfig(kind="two_stage", sensors=sensors, stages={"mapper": dict(MAPPER, sensors=sensors),
-                                                                 "ik": dict(IK, sensors=sensors)})
+    cfg = ModelConfig(kind="two_stage", sensors=sensors,
+                      stages={"mapper": dict(MAPPER, sensors=sensors),
+                              "ik": dict(IK, sensors=sensors, analytic_init=analytic_init)})
     est = build_estimator(cfg, dtype=dtype).eval()
     with torch.no_grad():  # untrained BatchNorm statistics that are not the identity
         for m in est.modules():
             if isinstance(m, torch.nn.BatchNorm1d):
                 m.running_mean.uniform_(-0.1, 0.1)
                 m.running_var.uniform_(0.5, 2.0)
+        if analytic_init:  # the correction starts at zero; make it non-zero so that both terms are tested
+            est.net.ik.pose_init.net[-1].weight.normal_(0.0, 0.05)
     return est
 
 
@@ -103,6 +106,30 @@ def test_stage_losses_fall_with_training_steps():
             opt.step()
             losses.append(float(loss.detach()))
         assert losses[-1] < losses[0], (stage["kind"], losses)
+
+
+def test_analytic_pose_reproduces_the_joint_orientations_and_starts_the_ik():
+    from empose_core.models.lgd import analytic_pose
+
+    est = tiny_two_stage(dtype=torch.float64, analytic_init=True)
+    bm = est.body_model
+    torch.manual_seed(2)
+    theta = 0.7 * torch.randn(6, 66, dtype=torch.float64)
+    beta = torch.randn(6, 10, dtype=torch.float64)
+    gt = bm.forward_joints(theta.reshape(6, 22, 3), beta)
+    rec = bm.forward_joints(analytic_pose(gt.joint_rotations[:, :22]).reshape(6, 22, 3), beta)
+    torch.testing.assert_close(rec.joint_rotations[:, :22], gt.joint_rotations[:, :22])
+    torch.testing.assert_close(rec.joints[:, :22], gt.joints[:, :22])
+    # with the correction zeroed, the IK's initial estimate is the analytic pose of its input orientations
+    ik = est.net.ik
+    torch.nn.init.zeros_(ik.pose_init.net[-1].weight)
+    j, r = gt.joints[:, :22][None], gt.joint_rotations[:, :22][None]
+    with torch.no_grad():
+        out = ik(joint_inputs_features(j, r), j, r, torch.ones(1, 6, 22, dtype=torch.bool), JointRenderer(bm))
+    theta0 = out["history"][0][0].reshape(6, 22, 3)
+    torch.testing.assert_close(bm.forward_joints(theta0, beta).joint_rotations[:, :22], gt.joint_rotations[:, :22])
+    with pytest.raises(InputError, match="lgd_ik"):
+        ModelConfig(kind="lgd_rnn", sensors="12", analytic_init=True)
 
 
 def test_two_stage_forward_is_mapper_then_ik():
@@ -175,8 +202,9 @@ def test_perturb_joints_is_seeded():
 # streaming
 
 
-def test_two_stage_streaming_equals_library_estimator_per_frame():
-    est = tiny_two_stage()
+@pytest.mark.parametrize("analytic_init", [False, True])
+def test_two_stage_streaming_equals_library_estimator_per_frame(analytic_init):
+    est = tiny_two_stage(analytic_init=analytic_init)
     off = random_subject_offsets(4)
     meas = recording(30, seed=3, offsets=off)
     mask = meas.mask.clone()
@@ -189,8 +217,9 @@ def test_two_stage_streaming_equals_library_estimator_per_frame():
     torch.testing.assert_close(stacked(outs, "betas"), beta, atol=2e-5, rtol=0)
 
 
-def test_two_stage_streaming_equals_run_offline():
-    est = tiny_two_stage()
+@pytest.mark.parametrize("analytic_init", [False, True])
+def test_two_stage_streaming_equals_run_offline(analytic_init):
+    est = tiny_two_stage(analytic_init=analytic_init)
     meas = recording(60, seed=5)
     mask = meas.mask.clone()
     rng = np.random.default_rng(0)

@@ -22,6 +22,9 @@ directory, else an **untrained** network built from the experiment config of tha
 * ``speedup`` = offline fps / reference-style offline fps (2 threads each);
 * with ``compile``: streaming latency of ``StreamingEstimator(compile=True)`` (1 and 2 threads) and
   the compilation time (torch caches compiled code on disk: a second run compiles in seconds);
+* with ``int8``: the same streaming latencies (eager, and compiled with ``compile``) with
+  ``weights='int8'`` (weight-only int8 LSTM and LGD matrices), and how far its joints are from the
+  float32 ones over the offline recording (``int8_joint_diff_mm``: mean / p99 / max, mm);
 * ``peak_rss_mb``: the peak resident set size of the process while the lean paths of the model ran
   (``VmHWM`` after resetting it through ``/proc/self/clear_refs``; where that is not possible, the
   process peak so far), and the same for the reference-style path.
@@ -216,12 +219,12 @@ def _percentiles(ms: np.ndarray) -> dict[str, float]:
 
 
 def bench_stream(estimator, meas, stamps, frames: int, threads: int, warmup: int | None = None,
-                 compile: bool = False) -> dict[str, float]:
+                 compile: bool = False, weights: str = "float32") -> dict[str, float]:
     """Streaming latency over ``frames`` frames after ``warmup`` (default min(100, frames)) untimed ones."""
     from empose_core.streaming import StreamingEstimator
 
     warmup = min(100, frames) if warmup is None else warmup
-    se = StreamingEstimator(estimator, threads=threads, shape_warmup_s=2.0, compile=compile)
+    se = StreamingEstimator(estimator, threads=threads, shape_warmup_s=2.0, compile=compile, weights=weights)
     if compile and not se.compiled:
         return {"compiled": False}
     for f in _frame_inputs(meas, stamps, warmup):
@@ -276,7 +279,7 @@ def default_models() -> list[str]:
 def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, offline_frames: int = 10000,
                      reference_frames: int = 2560, reference_stream_frames: int = 100,
                      threads: Sequence[int] = (1, 2), chunk: int = 1024, seed: int = 0,
-                     reference: bool = True, compile: bool = False) -> dict[str, Any]:
+                     reference: bool = True, compile: bool = False, int8: bool = False) -> dict[str, Any]:
     """Time every model of ``models`` (module docstring); returns a JSON-ready dict.
 
     Per model: ``stream_p50_ms`` / ``stream_p99_ms`` / ``stream_max_ms`` and the calling thread's CPU
@@ -285,7 +288,10 @@ def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, of
     ``reference_style_offline_fps``, ``reference_style_stream`` (1 thread), ``speedup``,
     ``peak_rss_mb`` and ``reference_style_peak_rss_mb``; with ``compile`` also ``stream_compiled``
     (``StreamingEstimator(compile=True)``, per thread count) and ``stream_compiled_p50_ms`` /
-    ``stream_compiled_p99_ms`` / ``stream_compiled_cpu_p50_ms`` / ``stream_compiled_cpu_p99_ms`` (1 thread).
+    ``stream_compiled_p99_ms`` / ``stream_compiled_cpu_p50_ms`` / ``stream_compiled_cpu_p99_ms`` (1 thread);
+    with ``int8`` ``stream_int8`` / ``stream_int8_p50_ms`` / ``stream_int8_p99_ms`` (and with ``compile``
+    ``stream_compiled_int8`` / ``stream_compiled_int8_p50_ms`` / ``stream_compiled_int8_p99_ms``) and
+    ``int8_joint_diff_mm``. Models without an int8 path (the baselines) get ``int8: null``.
     """
     from empose_core.streaming import StreamingEstimator
 
@@ -331,6 +337,8 @@ def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, of
                 row["stream_compiled_p50_ms"], row["stream_compiled_p99_ms"] = comp["p50_ms"], comp["p99_ms"]
                 row["stream_compiled_cpu_p50_ms"] = comp["cpu_p50_ms"]
                 row["stream_compiled_cpu_p99_ms"] = comp["cpu_p99_ms"]
+        if int8:
+            _bench_int8(row, est, meas, stamps, frames, threads, compile, off, offline_frames, chunk)
         row["offline_fps"] = row["offline"][str(top)]["fps"]
         row["offline_threads"] = top
         if reference:
@@ -355,6 +363,33 @@ def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, of
             "rows": rows}
 
 
+def _bench_int8(row: dict[str, Any], est, meas, stamps, frames: int, threads: Sequence[int], compile: bool, off,
+                offline_frames: int, chunk: int) -> None:
+    """The ``weights='int8'`` entries of a model's row (see :func:`run_models_bench`)."""
+    from empose_core.streaming import StreamingEstimator
+
+    if not (est.cfg.is_lgd or est.cfg.kind == "two_stage"):
+        row["int8"] = None
+        return
+    one = str(min(threads))
+    row["stream_int8"] = {str(nt): bench_stream(est, meas, stamps, frames, nt, weights="int8") for nt in threads}
+    row["stream_int8_p50_ms"], row["stream_int8_p99_ms"] = (row["stream_int8"][one]["p50_ms"],
+                                                            row["stream_int8"][one]["p99_ms"])
+    if compile:
+        row["stream_compiled_int8"] = {str(nt): bench_stream(est, meas, stamps, frames, nt, compile=True,
+                                                             weights="int8") for nt in threads}
+        comp = row["stream_compiled_int8"][one]
+        if comp.get("compiled"):
+            row["stream_compiled_int8_p50_ms"], row["stream_compiled_int8_p99_ms"] = comp["p50_ms"], comp["p99_ms"]
+    ref = StreamingEstimator(est, threads=max(threads)).run_offline(off, stamps[:offline_frames], chunk=chunk)
+    q = StreamingEstimator(est, threads=max(threads), weights="int8").run_offline(off, stamps[:offline_frames],
+                                                                                    chunk=chunk)
+    both = ref.valid & q.valid
+    d = ((q.joints - ref.joints)[both].norm(dim=-1) * 1e3).flatten().double()
+    row["int8_joint_diff_mm"] = ({"mean": round(float(d.mean()), 4), "p99": round(float(d.quantile(0.99)), 4),
+                                  "max": round(float(d.max()), 4)} if d.numel() else None)
+
+
 def format_table(result: dict[str, Any]) -> str:
     """A text table of :func:`run_models_bench`'s result."""
     threads = result["threads"]
@@ -376,6 +411,15 @@ def format_table(result: dict[str, Any]) -> str:
                          f"{comp['compile_seconds']:.0f} s; thread CPU p50 {comp['cpu_p50_ms']:.2f} / p99 "
                          f"{comp['cpu_p99_ms']:.2f} ms)" if comp.get("compiled")
                          else "  compiled: torch.compile failed (see the log)")
+        for key, what in (("stream_int8", "int8 weights"), ("stream_compiled_int8", "compiled, int8")):
+            for nt, s8 in (r.get(key) or {}).items():
+                lines.append(f"  {nt} thread{'s' if int(nt) > 1 else ' '}  {what}: p50 {s8['p50_ms']:5.2f} ms  p99 "
+                             f"{s8['p99_ms']:7.2f} ms  max {s8['max_ms']:7.2f} ms" if s8.get("compiled", True)
+                             else f"  {what}: torch.compile failed (see the log)")
+        if r.get("int8_joint_diff_mm"):
+            d = r["int8_joint_diff_mm"]
+            lines.append(f"  int8 joints vs float32 (offline recording): mean {d['mean']:.2f} mm, p99 {d['p99']:.2f} mm, "
+                         f"max {d['max']:.2f} mm")
         if "reference_style_offline_fps" in r:
             rs = r["reference_style_stream"]
             lines.append(f"  reference-style (full mesh + autograd, {REFERENCE_CHUNK}-frame chunks): offline "

@@ -62,7 +62,7 @@ def _run_models(args: argparse.Namespace) -> dict[str, Any]:
     models = [m.strip() for m in args.models.split(",") if m.strip()] if args.models else None
     return run_models_bench(models, frames=args.frames, offline_frames=args.offline_frames,
                             reference_frames=args.reference_frames, reference=not args.no_reference,
-                            compile=args.compile)
+                            compile=args.compile, int8=getattr(args, "int8", False))
 
 
 def _format_models(result: dict[str, Any]) -> str:
@@ -140,6 +140,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="models suite: skip the reference-style path (slow)")
     p.add_argument("--compile", action="store_true",
                    help="models suite: also time StreamingEstimator(compile=True) (minutes of torch.compile per model)")
+    p.add_argument("--int8", action="store_true",
+                   help="models suite: also time weights='int8' (weight-only int8 LSTM/LGD matrices) and report "
+                        "how far its joints are from float32")
     p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
     p.set_defaults(func=run)
 

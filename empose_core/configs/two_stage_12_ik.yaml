@@ -13,6 +13,7 @@ model:
   mlp_dropout: 0.0
   average_shape: true
   use_gradient: true
+  analytic_init: true       # start from the pose read off the mapper's joint orientations
 loss:
   pose_weight: 1.0
   shape_weight: 1.0

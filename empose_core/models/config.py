@@ -25,7 +25,7 @@ Fields whose meaning depends on the kind:
 * ``joint_mapper`` uses ``hidden`` (LSTM size per direction), ``num_layers``, ``bidirectional``,
   ``causal`` (unidirectional, for live use; wins over ``bidirectional``) and ``input_dropout``;
   ``lgd_ik`` uses the LGD fields ``hidden``, ``num_blocks``, ``num_iterations``, ``step_size``,
-  ``mlp_dropout``, ``batch_norm``, ``average_shape``, ``use_gradient`` (its inputs are always all
+  ``mlp_dropout``, ``batch_norm``, ``average_shape``, ``use_gradient``, ``analytic_init`` (its inputs are always all
   22 joints with position and orientation; ``use_*`` and ``sensors`` only matter for rendering the
   sensors of the final estimate). ``two_stage`` takes both from ``stages: {mapper: {...}, ik: {...}}``.
 
@@ -78,6 +78,7 @@ class ModelConfig:
     average_shape: bool = True
     use_gradient: bool = True
     faithful_leaked_recon: bool = False  # add the reference's hidden weight-1 sum_i L_r(Omega^i) to the loss
+    analytic_init: bool = False        # lgd_ik: start from the pose read off the joint orientations (+ MLP correction)
     # baselines (birnn, resnet)
     num_layers: int = 2
     bidirectional: bool = True
@@ -98,6 +99,9 @@ class ModelConfig:
             raise InputError(f"model.output {self.output!r} is not implemented; valid: {list(OUTPUTS)}")
         if not (self.use_positions or self.use_orientations):
             raise InputError("model.use_positions and model.use_orientations are both false: no input left")
+        if self.analytic_init and self.kind != "lgd_ik":
+            raise InputError(f"model.analytic_init is an option of the lgd_ik stage (its inputs are joint "
+                             f"orientations), not of a {self.kind} model")
         for key in ("rnn_hidden", "rnn_layers", "hidden", "num_layers", "shape_hidden"):
             if getattr(self, key) < 1:
                 raise InputError(f"model.{key} must be positive, got {getattr(self, key)}")
@@ -184,7 +188,8 @@ def ik_config(cfg: ModelConfig):
 
     return ik_lgd_config(hidden=cfg.hidden, num_blocks=cfg.num_blocks, num_iterations=cfg.num_iterations,
                          step_size=cfg.step_size, mlp_dropout=cfg.mlp_dropout, batch_norm=cfg.batch_norm,
-                         average_shape=cfg.average_shape, use_gradient=cfg.use_gradient)
+                         average_shape=cfg.average_shape, use_gradient=cfg.use_gradient,
+                         analytic_init=cfg.analytic_init)
 
 
 def build_model(cfg: ModelConfig) -> nn.Module:

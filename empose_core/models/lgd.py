@@ -46,6 +46,9 @@ class LGDConfig:
     average_shape: bool = True      # beta averaged over the frames of a window
     use_gradient: bool = True
     faithful_leaked_recon: bool = False
+    # IK stage only (the "sensors" are the 22 joints): theta^0 = the local rotations read off the input
+    # joint orientations (analytic_pose) plus the initial MLP's correction, instead of the MLP alone.
+    analytic_init: bool = False
 
     @property
     def input_dim(self) -> int:
@@ -55,6 +58,21 @@ class LGDConfig:
     def iter_dim(self) -> int:
         extra = (POSE_DIM + SHAPE_DIM) * (2 if self.use_gradient else 1)
         return self.input_dim + extra
+
+
+def analytic_pose(rotations: torch.Tensor) -> torch.Tensor:
+    """Axis-angle pose ``(..., 66)`` whose forward kinematics gives the global joint orientations
+    ``rotations`` ``(..., 22, 3, 3)`` (SMPL body tree, any common frame): theta_0 = log(R_0) and
+    theta_j = log(R_parent(j)^T R_j). Orientations that are not exact rotations (a network's output)
+    are read as given; the result is the pose the IK starts from."""
+    from empose_core.bodymodel.skeleton import SMPL_BODY_PARENTS
+    from empose_core.rotations import matrix_to_axis_angle
+
+    parents = list(SMPL_BODY_PARENTS)
+    parent_r = rotations[..., [max(p, 0) for p in parents], :, :]
+    local = parent_r.transpose(-1, -2) @ rotations
+    local = torch.cat([rotations[..., :1, :, :], local[..., 1:, :, :]], dim=-3)
+    return matrix_to_axis_angle(local).flatten(-2)
 
 
 def reconstruction_loss(pos: torch.Tensor, rot: torch.Tensor, pos_hat: torch.Tensor,
@@ -95,6 +113,12 @@ class LGDModel(nn.Module):
         else:
             self.pose_init = MLP(d, POSE_DIM, cfg.hidden, cfg.num_blocks, cfg.mlp_dropout, cfg.batch_norm)
             self.shape_init = MLP(d, SHAPE_DIM, cfg.hidden, cfg.num_blocks, cfg.mlp_dropout, cfg.batch_norm)
+            if cfg.analytic_init:
+                if cfg.num_sensors != 22 or not cfg.use_orientations:
+                    raise ValueError("analytic_init needs the 22 joints with orientations as input (the IK stage)")
+                last = self.pose_init.net[-1]  # start as the analytic pose exactly
+                nn.init.zeros_(last.weight)
+                nn.init.zeros_(last.bias)
         self.pose_iter = MLP(cfg.iter_dim, POSE_DIM, cfg.hidden, cfg.num_blocks, cfg.mlp_dropout, cfg.batch_norm)
         self.shape_iter = MLP(cfg.iter_dim, SHAPE_DIM, cfg.hidden, cfg.num_blocks, cfg.mlp_dropout, cfg.batch_norm)
 
@@ -131,6 +155,8 @@ class LGDModel(nn.Module):
         cfg = self.cfg
         n, t = x.shape[:2]
         theta, beta, state = self.initial_estimate(x, state)
+        if cfg.analytic_init:
+            theta = theta + analytic_pose(rotations)
         if cfg.average_shape:
             beta = self._average(beta, frame_mask)
         flat = lambda a: a.reshape((n * t,) + a.shape[2:])  # noqa: E731

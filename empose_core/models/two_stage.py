@@ -81,14 +81,15 @@ class JointMapper(nn.Module):
 
 def ik_lgd_config(hidden: int = 512, num_blocks: int = 2, num_iterations: int = 3, step_size: float = 0.1,
                   mlp_dropout: float = 0.0, batch_norm: bool = True, average_shape: bool = True,
-                  use_gradient: bool = True) -> LGDConfig:
+                  use_gradient: bool = True, analytic_init: bool = False) -> LGDConfig:
     """The LGD configuration of the IK stage: 22 joint "sensors" (position + orientation), no mask
     input (the mapper always outputs all joints), per-frame MLP initial estimate (no RNN: the IK is
-    stateless; temporal context lives in the mapper)."""
+    stateless; temporal context lives in the mapper). ``analytic_init``: the initial pose is
+    :func:`~empose_core.models.lgd.analytic_pose` of the input orientations plus the MLP's correction."""
     return LGDConfig(num_sensors=NUM_JOINTS, use_positions=True, use_orientations=True, use_mask=False,
                      use_rnn=False, hidden=hidden, num_blocks=num_blocks, num_iterations=num_iterations,
                      step_size=step_size, mlp_dropout=mlp_dropout, batch_norm=batch_norm,
-                     average_shape=average_shape, use_gradient=use_gradient)
+                     average_shape=average_shape, use_gradient=use_gradient, analytic_init=analytic_init)
 
 
 class JointRenderer:

@@ -341,6 +341,11 @@ class StreamingEstimator:
             the Python wrapper, then to eager execution with a warning). About 2x lower per-frame
             latency on a 2-core CPU (docs/benchmarks.md). ``run_offline`` is always eager (batched,
             the overhead is amortised).
+        weights: ``'float32'`` (the network as trained; equals offline evaluation) or ``'int8'``: the
+            LSTM and LGD MLP matrices as weight-only int8 (:mod:`empose_core.streaming.int8`; CPU,
+            LGD models and the two-stage model), which reads a quarter of the weight bytes per frame;
+            the pose changes slightly (docs/streaming.md gives the measured difference).
+            ``run_offline`` uses the same weights.
     Raises:
         InputError: structurally wrong configuration (unknown/duplicate sensor names, no back
             sensor among ``sensors``, a model that cannot stream, bad options); ModelFileError /
@@ -351,7 +356,8 @@ class StreamingEstimator:
                  threads: int | None = 1, shape_warmup_s: float = 2.0, shape_update: str = "freeze",
                  shape_ema_tau_s: float = 30.0, reset_gap_s: float = 0.5, transition_frames: int = 4,
                  bad_reading: str = "frame", fallback: Fallback | None = None, quaternion_tol: float = 1e-3,
-                 rotation_tol: float = 1e-3, dtype: torch.dtype = torch.float32, compile: bool = False):
+                 rotation_tol: float = 1e-3, dtype: torch.dtype = torch.float32, compile: bool = False,
+                 weights: str = "float32"):
         from empose_core.models.estimator import Estimator
 
         if shape_update not in SHAPE_UPDATES:
@@ -386,7 +392,8 @@ class StreamingEstimator:
         self.estimator = est
         self.offsets = self._load_calibration(calibration)
         with torch.no_grad():
-            self.lean = make_lean(est, self.offsets[0], self.offsets[1])
+            self.lean = make_lean(est, self.offsets[0], self.offsets[1], weights=weights)
+        self.weights = weights
         self.kind = est.cfg.kind
         self.model_sensors = tuple(SENSOR_NAMES[i] for i in est.active)
         self.active = torch.tensor(est.active, dtype=torch.long, device=self.device)

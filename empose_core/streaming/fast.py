@@ -50,6 +50,7 @@ from empose_core.errors import InputError
 from empose_core.models.features import build_features
 from empose_core.models.lgd import POSE_DIM
 from empose_core.sensors.sets import ROOT_PROXY_SENSOR, SENSOR_NAMES
+from empose_core.streaming.int8 import INT8_MIN_ELEMENTS, Int8Matrix, addmm, check_weight_format, maybe_int8
 
 NUM_BODY_JOINTS = 22
 _EPS = 1e-12  # the clamp of empose_core.sensors.frames.safe_normalize
@@ -513,7 +514,8 @@ class FusedMLPPair:
     the first ``const_dim`` rows of ``W0`` once instead of N times (same result to float rounding).
     """
 
-    def __init__(self, mlp_a: nn.Module, mlp_b: nn.Module, dtype: torch.dtype, device, const_dim: int = 0):
+    def __init__(self, mlp_a: nn.Module, mlp_b: nn.Module, dtype: torch.dtype, device, const_dim: int = 0,
+                 weights: str = "float32"):
         la, lb = _fold_linear_bn(list(mlp_a.net)), _fold_linear_bn(list(mlp_b.net))
         if len(la) != len(lb) or len(la) < 2 or any(a[0].shape != b[0].shape for a, b in zip(la[:-1], lb[:-1])):
             raise InputError("FusedMLPPair: the two MLPs must have the same depth and hidden sizes")
@@ -525,13 +527,19 @@ class FusedMLPPair:
         if not 0 <= const_dim < self.w0.shape[0]:
             raise InputError(f"FusedMLPPair: const_dim {const_dim} out of range for {self.w0.shape[0]} inputs")
         self.const_dim = const_dim
-        self.w0_const = self.w0[:const_dim].contiguous()  # (const_dim, 2H)
-        self.w0_var = self.w0[const_dim:].contiguous()  # (D - const_dim, 2H)
+        self.w0_const = maybe_int8(self.w0[:const_dim].contiguous(), weights)  # (const_dim, 2H)
+        self.w0_var = maybe_int8(self.w0[const_dim:].contiguous(), weights)  # (D - const_dim, 2H)
+        self.w0 = maybe_int8(self.w0, weights)
         self.slope0 = torch.cat([la[0][2].expand(self.hidden), lb[0][2].expand(self.hidden)]).to(**f)
+        # float: the two hidden layers of a depth in one batched product; int8: two weight-only products
+        self.int8_hidden = weights == "int8" and la[1][0].numel() >= INT8_MIN_ELEMENTS if len(la) > 2 else False
         self.hidden_layers = []
         for (wa, ba, sa), (wb, bb, sb) in zip(la[1:-1], lb[1:-1]):
-            self.hidden_layers.append((torch.stack([wa.t(), wb.t()]).contiguous().to(**f),  # (2, H, H)
-                                       torch.stack([ba, bb])[:, None].to(**f),  # (2, 1, H)
+            if self.int8_hidden:
+                w = (Int8Matrix(wa.t().to(**f)), Int8Matrix(wb.t().to(**f)))
+            else:
+                w = torch.stack([wa.t(), wb.t()]).contiguous().to(**f)  # (2, H, H)
+            self.hidden_layers.append((w, torch.stack([ba, bb])[:, None].to(**f),  # (2, 1, H)
                                        torch.stack([sa, sb]).reshape(2, 1, 1).to(**f)))
         # output layers apart (no zero padding of the smaller one to read)
         self.w_a, self.b_a = la[-1][0].t().contiguous().to(**f), la[-1][1].to(**f)  # (H, A), (A,)
@@ -541,20 +549,23 @@ class FusedMLPPair:
         b = h.shape[0]
         h = torch.nn.functional.prelu(h, self.slope0).view(b, 2, self.hidden).transpose(0, 1)
         for w, bias, slope in self.hidden_layers:
-            h = torch.baddbmm(bias, h, w)
+            if self.int8_hidden:
+                h = torch.stack([w[0].addmm(bias[0], h[0]), w[1].addmm(bias[1], h[1])])
+            else:
+                h = torch.baddbmm(bias, h, w)
             h = torch.where(h > 0, h, h * slope)
         return torch.addmm(self.b_a, h[0], self.w_a), torch.addmm(self.b_b, h[1], self.w_b)
 
     def __call__(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self._rest(torch.addmm(self.b0, z, self.w0))
+        return self._rest(addmm(self.b0, z, self.w0))
 
     def constant(self, x: torch.Tensor) -> torch.Tensor:
         """``b0 + x W0[:const_dim]`` ``(B, 2H)`` of the constant inputs ``x (B, const_dim)``."""
-        return torch.addmm(self.b0, x, self.w0_const)
+        return addmm(self.b0, x, self.w0_const)
 
     def iterate(self, const: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The outputs for inputs ``[x | z]`` from ``const = constant(x)`` and ``z (B, D - const_dim)``."""
-        return self._rest(torch.addmm(const, z, self.w0_var))
+        return self._rest(addmm(const, z, self.w0_var))
 
 
 def _iteration_const_dim(pose_mlp: nn.Module, shape_mlp: nn.Module, use_gradient: bool) -> int:
@@ -568,7 +579,7 @@ class LeanLSTM:
     """``nn.LSTM`` (batch_first, unidirectional) stepped one frame at a time by hand, or run over a
     chunk by the module itself. State: ``(h, c)`` each ``(layers, B, H)``, as ``nn.LSTM``."""
 
-    def __init__(self, lstm: nn.LSTM, dtype: torch.dtype, device):
+    def __init__(self, lstm: nn.LSTM, dtype: torch.dtype, device, weights: str = "float32"):
         if lstm.bidirectional or not lstm.batch_first or lstm.proj_size:
             raise InputError("LeanLSTM: needs a unidirectional batch_first LSTM without projections")
         self.module = lstm
@@ -583,8 +594,9 @@ class LeanLSTM:
             b = torch.zeros(4 * hdim, dtype=wi.dtype)
             if lstm.bias:
                 b = (getattr(lstm, f"bias_ih_l{layer}").detach() + getattr(lstm, f"bias_hh_l{layer}").detach())[perm]
-            self.w_cat.append(torch.cat([wi, wh], 1).t().contiguous().to(**f))
+            self.w_cat.append(maybe_int8(torch.cat([wi, wh], 1).t().contiguous().to(**f), weights))
             self.bias.append(b.to(**f))
+        self.int8 = any(isinstance(w, Int8Matrix) for w in self.w_cat)
 
     def zero_state(self, b: int, dtype: torch.dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
         z = torch.zeros(self.layers, b, self.hidden, dtype=dtype, device=device)
@@ -599,7 +611,7 @@ class LeanLSTM:
         hdim = self.hidden
         inp = x
         for layer in range(self.layers):
-            gates = torch.addmm(self.bias[layer], torch.cat([inp, h0[layer]], -1), self.w_cat[layer])
+            gates = addmm(self.bias[layer], torch.cat([inp, h0[layer]], -1), self.w_cat[layer])
             sig = torch.sigmoid(gates[:, :3 * hdim])
             gg = torch.tanh(gates[:, 3 * hdim:])
             c = torch.addcmul(sig[:, hdim:2 * hdim] * c0[layer], sig[:, :hdim], gg)
@@ -610,7 +622,14 @@ class LeanLSTM:
         return inp, (torch.stack(hs), torch.stack(cs))
 
     def sequence(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None):
-        """A chunk of one stream: ``x (T, D)`` -> ``h (T, H)``, new state (``nn.LSTM``)."""
+        """A chunk of one stream: ``x (T, D)`` -> ``h (T, H)``, new state (``nn.LSTM``; int8 weights: frame by
+        frame with :meth:`step`, the same products as streaming)."""
+        if self.int8:
+            hs = []
+            for row in x.split(1):
+                h, state = self.step(row, state)
+                hs.append(h)
+            return torch.cat(hs), state
         h, state = self.module(x[None], state)
         return h[0], state
 
@@ -622,9 +641,12 @@ class LeanModel:
     Args:
         estimator: the estimator (its network is read, not modified; eval semantics).
         offset_t, offset_r: the subject's offsets, ``(12, 3)`` / ``(12, 3, 3)`` (S_ORDER) or None.
+        weights: ``'float32'`` (the network as trained) or ``'int8'`` (the LSTM and LGD MLP matrices as
+            weight-only int8, :mod:`empose_core.streaming.int8`: faster at batch 1, slightly different).
     """
 
-    def __init__(self, estimator, offset_t: torch.Tensor | None = None, offset_r: torch.Tensor | None = None):
+    def __init__(self, estimator, offset_t: torch.Tensor | None = None, offset_r: torch.Tensor | None = None,
+                 weights: str = "float32"):
         cfg = estimator.cfg
         if cfg.normalisation != "deploy":
             raise InputError(f"model normalisation {cfg.normalisation!r}: streaming needs a model trained with "
@@ -635,6 +657,9 @@ class LeanModel:
         net = estimator.net
         ref = next(net.parameters())
         self.dtype, self.device = ref.dtype, ref.device
+        self.weights = check_weight_format(weights, self.device, self.dtype)
+        if weights == "int8" and not cfg.is_lgd:
+            raise InputError(f"weights='int8' is implemented for LGD models, not for a {cfg.kind} model")
         self.cfg = cfg
         self.kind = cfg.kind
         self.estimator = estimator
@@ -650,14 +675,14 @@ class LeanModel:
             self.step_size = float(lc.step_size)
             self.use_gradient = bool(lc.use_gradient)
             if lc.use_rnn:
-                self.lstm = LeanLSTM(net.rnn, **f)
+                self.lstm = LeanLSTM(net.rnn, **f, weights=weights)
                 w = torch.cat([net.pose_init.weight.detach(), net.shape_init.weight.detach()], 0)
                 b = torch.cat([net.pose_init.bias.detach(), net.shape_init.bias.detach()], 0)
                 self.init_w, self.init_b = w.t().contiguous().to(**f), b.to(**f)
             else:
-                self.init_mlps = FusedMLPPair(net.pose_init, net.shape_init, **f)
+                self.init_mlps = FusedMLPPair(net.pose_init, net.shape_init, **f, weights=weights)
             const_dim = _iteration_const_dim(net.pose_iter, net.shape_iter, self.use_gradient)
-            self.iter_mlps = FusedMLPPair(net.pose_iter, net.shape_iter, **f, const_dim=const_dim)
+            self.iter_mlps = FusedMLPPair(net.pose_iter, net.shape_iter, **f, const_dim=const_dim, weights=weights)
         else:
             self.num_iterations = 0
 

@@ -21,11 +21,12 @@ from dataclasses import dataclass
 import torch
 
 from empose_core.errors import InputError
-from empose_core.models.lgd import POSE_DIM
+from empose_core.models.lgd import POSE_DIM, analytic_pose
 from empose_core.models.two_stage import NUM_JOINTS, joint_inputs_features
 from empose_core.streaming.fast import (_LOSS_EPS, FusedMLPPair, LeanLSTM, LeanModel, LeanRenderer,
                                         _axis_angle_backward, _chain_backward, _iteration_const_dim, _mix, _mtv3,
                                         _rodrigues, _small_mm)
+from empose_core.streaming.int8 import addmm, check_weight_format, maybe_int8
 from empose_core.streaming.types import BodyEstimate, TrackerInput
 
 
@@ -83,7 +84,8 @@ class LeanTwoStage(LeanModel):
     ``initial`` and ``refine``, keeps every row's mapper output with it; ``refine`` unpacks it.
     """
 
-    def __init__(self, estimator, offset_t: torch.Tensor | None = None, offset_r: torch.Tensor | None = None):
+    def __init__(self, estimator, offset_t: torch.Tensor | None = None, offset_r: torch.Tensor | None = None,
+                 weights: str = "float32"):
         cfg = estimator.cfg
         if cfg.kind != "two_stage":
             raise InputError(f"LeanTwoStage needs a two_stage model, got {cfg.kind}")
@@ -96,24 +98,26 @@ class LeanTwoStage(LeanModel):
                              "(train the mapper with model.causal: true)")
         ref = next(net.parameters())
         self.dtype, self.device = ref.dtype, ref.device
+        self.weights = check_weight_format(weights, self.device, self.dtype)
         f = dict(dtype=self.dtype, device=self.device)
         self.cfg = cfg
         self.kind = cfg.kind
         self.estimator = estimator
         self.renderer = LeanRenderer(estimator, offset_t, offset_r)
         self.num_sensors = self.renderer.num_sensors
-        self.lstm = LeanLSTM(net.mapper.rnn, **f)
+        self.lstm = LeanLSTM(net.mapper.rnn, **f, weights=weights)
         w = torch.cat([net.mapper.joints.weight.detach(), net.mapper.orientations.weight.detach()], 0)
         bias = torch.cat([net.mapper.joints.bias.detach(), net.mapper.orientations.bias.detach()], 0)
-        self.head_w, self.head_b = w.t().contiguous().to(**f), bias.to(**f)
+        self.head_w, self.head_b = maybe_int8(w.t().contiguous().to(**f), weights), bias.to(**f)
         lc = net.ik.cfg
         self.num_iterations = lc.num_iterations
         self.step_size = float(lc.step_size)
         self.use_gradient = bool(lc.use_gradient)
-        self.init_mlps = FusedMLPPair(net.ik.pose_init, net.ik.shape_init, **f)
+        self.analytic_init = bool(getattr(lc, "analytic_init", False))
+        self.init_mlps = FusedMLPPair(net.ik.pose_init, net.ik.shape_init, **f, weights=weights)
         self.iter_mlps = FusedMLPPair(net.ik.pose_iter, net.ik.shape_iter, **f,
                                       const_dim=_iteration_const_dim(net.ik.pose_iter, net.ik.shape_iter,
-                                                                     self.use_gradient))
+                                                                     self.use_gradient), weights=weights)
         self.mapper = net.mapper
 
     @property
@@ -123,7 +127,7 @@ class LeanTwoStage(LeanModel):
     def _mapper_outputs(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         from empose_core.rotations import rot6d_to_matrix
 
-        o = torch.addmm(self.head_b, h, self.head_w)
+        o = addmm(self.head_b, h, self.head_w)
         j = o[:, :NUM_JOINTS * 3].reshape(-1, NUM_JOINTS, 3)
         r = rot6d_to_matrix(o[:, NUM_JOINTS * 3:].reshape(-1, NUM_JOINTS, 6))
         return j, r, joint_inputs_features(j, r)
@@ -132,8 +136,10 @@ class LeanTwoStage(LeanModel):
         """Mapper step(s) and the IK's initial estimate: ``x (B, D)`` sensor features -> packed
         ``[theta0 | x_ik]`` ``(B, 66 + 264)``, beta0 ``(B, 10)``, state."""
         h, state = self.lstm.sequence(x, state) if sequence else self.lstm.step(x, state)
-        _, _, xik = self._mapper_outputs(h)
+        _, r, xik = self._mapper_outputs(h)
         th, be = self.init_mlps(xik)
+        if self.analytic_init:
+            th = th + analytic_pose(r)
         return torch.cat([th, xik], -1), be, state
 
     def _ik_steps(self, xik: torch.Tensor, theta: torch.Tensor, beta: torch.Tensor,
@@ -176,14 +182,14 @@ class LeanTwoStage(LeanModel):
         return theta, beta, final
 
 
-def make_lean(estimator, offset_t=None, offset_r=None) -> LeanModel:
-    """The lean inference object of ``estimator``'s kind."""
+def make_lean(estimator, offset_t=None, offset_r=None, weights: str = "float32") -> LeanModel:
+    """The lean inference object of ``estimator``'s kind (``weights``: see :class:`LeanModel`)."""
     if estimator.cfg.kind == "two_stage":
-        return LeanTwoStage(estimator, offset_t, offset_r)
+        return LeanTwoStage(estimator, offset_t, offset_r, weights)
     if not estimator.cfg.is_pose_model:
         raise InputError(f"a {estimator.cfg.kind} model is one stage of the two-stage denoiser, not a pose "
                          "estimator; combine the stages with: empose model combine --mapper ... --ik ...")
-    return LeanModel(estimator, offset_t, offset_r)
+    return LeanModel(estimator, offset_t, offset_r, weights)
 
 
 class TwoStageFallback:

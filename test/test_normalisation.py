@@ -6,6 +6,7 @@ import torch
 
 from empose_core.errors import InputError
 from empose_core.rotations import axis_angle_to_matrix, rotation_about_axis
+from empose_core.sensors.normalisation import BACK_REST_FRAME, HEADING_BLEND, heading_terms
 from empose_core.sensors import (SENSOR_NAMES, DeployNormaliser, SensorMeasurements,
                                  deploy_denormalise_targets, deploy_frame, deploy_normalise,
                                  deploy_normalise_targets, heading_from_rotation,
@@ -130,10 +131,51 @@ def test_heading_points_forward():
     torch.testing.assert_close(h2, g, atol=1e-12, rtol=0)
     torch.testing.assert_close(h2 @ torch.tensor([0.0, 0.0, 1.0], dtype=D),
                                torch.tensor([1.0, 0.0, 0.0], dtype=D), atol=1e-12, rtol=0)
-    # normal straight down (lying on the back): undefined
-    r3 = rotation_about_axis("x", torch.tensor(math.pi / 2, dtype=D)) @ r
-    _, ok3 = heading_from_rotation(r3)
-    assert not bool(ok3)
+    # normal straight down (lying on the back): the normal gives no heading, the body yaw does
+    r3 = rotation_about_axis("x", torch.tensor(math.pi / 2, dtype=D)) @ BACK_REST_FRAME
+    h3, ok3 = heading_from_rotation(r3)
+    assert bool(ok3)
+    torch.testing.assert_close(h3, torch.eye(3, dtype=D), atol=1e-9, rtol=0)
+    # no reading (a zero matrix): undefined
+    assert not bool(heading_from_rotation(torch.zeros(3, 3, dtype=D))[1])
+
+
+def test_back_rest_frame_is_the_default_models():
+    from empose_core.bodymodel import default_body_model
+    from empose_core.sensors.virtual import VirtualSensors
+
+    vs = VirtualSensors(default_body_model(10, dtype=D), "12")
+    m = vs.measurements(torch.zeros(1, 1, 22, 3, dtype=D), torch.zeros(10, dtype=D), torch.zeros(1, 1, 3, dtype=D))
+    back = m.names.index("back")
+    torch.testing.assert_close(m.rotations[0, 0, back], BACK_REST_FRAME, atol=1e-5, rtol=0)
+    torch.testing.assert_close(BACK_REST_FRAME @ BACK_REST_FRAME.T, torch.eye(3, dtype=D), atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 1.0, -2.5, math.pi])
+def test_heading_follows_the_body_through_a_deep_forward_bend(yaw):
+    """Bending forward from upright to 150 degrees (about the body's lateral axis, with a little roll):
+    the heading stays the body's yaw and moves smoothly, where the back normal alone flips by 180
+    degrees once it passes vertical; upright frames keep the normal's heading exactly."""
+    phi = torch.linspace(0.0, math.radians(150), 301, dtype=D)
+    bend = rotation_about_axis("x", phi)  # +x rotation tips the +y axis towards +z: a forward bend
+    roll = rotation_about_axis("z", torch.tensor(0.1, dtype=D))
+    r = rotation_about_axis("y", torch.tensor(yaw, dtype=D)) @ bend @ roll @ BACK_REST_FRAME
+    c, s, ok = heading_terms(r)
+    assert bool(ok.all())
+    psi = torch.atan2(s, c)
+    err = torch.remainder(psi - yaw + math.pi, 2 * math.pi) - math.pi
+    assert float(err.abs().max()) < math.radians(8)
+    step = torch.remainder(psi[1:] - psi[:-1] + math.pi, 2 * math.pi) - math.pi
+    assert float(step.abs().max()) < math.radians(1.5)  # no jump anywhere along the bend
+    # the normal alone: forward = -normal projected; it points backwards past vertical
+    f = -r[..., :, 2]
+    psi_n = torch.atan2(f[..., 0], f[..., 2])
+    err_n = torch.remainder(psi_n - yaw + math.pi, 2 * math.pi) - math.pi
+    assert float(err_n[-1].abs()) > math.radians(150)
+    upright = torch.sqrt(f[..., 0] ** 2 + f[..., 2] ** 2) >= HEADING_BLEND[1]
+    assert bool(upright[:50].all())
+    torch.testing.assert_close(psi[upright & (err_n.abs() < 1.5)], psi_n[upright & (err_n.abs() < 1.5)],
+                               atol=1e-12, rtol=0)
 
 
 def test_deploy_invariant_to_global_yaw_and_translation():
@@ -151,10 +193,13 @@ def test_deploy_invariant_to_global_yaw_and_translation():
     assert torch.equal(mn, mn2)
     torch.testing.assert_close(pn2, pn, atol=1e-12, rtol=0)
     torch.testing.assert_close(rn2, rn, atol=1e-12, rtol=0)
-    # the normalised back sensor faces +z: its forward direction has no x component
+    # where the back normal is far from vertical the heading is its direction: the normalised forward
+    # direction has no x component (it points along -z where the normal points away from the body yaw)
     v = mn[..., 0]
+    f = -r[..., 0, :, 2]
+    v = v & (torch.sqrt(f[..., 0] ** 2 + f[..., 2] ** 2) >= HEADING_BLEND[1])
     fwd = -rn[..., 0, :, 2][v]
-    assert fwd[:, 0].abs().max() < 1e-12 and (fwd[:, 2] >= 0).all()
+    assert v.sum() > 5 and fwd[:, 0].abs().max() < 1e-12
     # and sits at the origin
     assert pn[..., 0, :][v].abs().max() < 1e-12
 

@@ -21,8 +21,15 @@ and back with ``p = H(t) p^n + o(t)``, ``R = H(t) R^n`` (:class:`NormalisationFr
     rotation about the world up axis +y with ``psi = atan2(f_x, f_z)``, where
     ``f = -(third column of R_back)`` is the forward direction (the back sensor's normal points out
     of the back) projected on the x-z plane; so ``H^T f`` points along +z, the SMPL facing direction.
-    If the back sensor is missing in a frame (or ``|f_xz| < min_horizontal``, e.g. lying on the
-    back), the last valid origin/heading is held; frames before the first valid reading are marked
+    That direction is ill-conditioned when the normal is near vertical and flips by 180 degrees when
+    it passes vertical (a deep forward bend). So :func:`heading_terms` also computes the yaw
+    ``psi_b`` of the body rotation ``R_back M^T`` (``M`` = :data:`BACK_REST_FRAME`, the back sensor's
+    rest-pose frame; yaw = twist about +y, ``2 atan2(q_y, q_w)``), which stays defined through a bend;
+    flips ``f`` when it points away from ``psi_b`` (more than 90 degrees); and moves from ``f``'s
+    heading to ``psi_b`` as ``|f_xz|`` falls from ``HEADING_BLEND[1]`` to ``HEADING_BLEND[0]``. For a
+    normal within 60 degrees of horizontal (every upright frame) the heading is exactly ``f``'s.
+    If the back sensor is missing in a frame (or neither direction is defined), the last valid
+    origin/heading is held; frames before the first valid reading are marked
     invalid (their outputs are zero and their mask False). Targets: ``R_root^n = H^T R_root``,
     ``pelvis^n = H^T (pelvis - o)``. Exactly invariant to a global rotation about +y and a global
     translation of the whole scene.
@@ -39,7 +46,7 @@ from typing import Sequence
 import torch
 
 from empose_core.errors import InputError
-from empose_core.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from empose_core.rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_quaternion
 from empose_core.sensors.measurements import SensorMeasurements
 from empose_core.sensors.sets import ROOT_PROXY_SENSOR, canonical_sensor_name
 
@@ -184,27 +191,73 @@ def paper_normalise_smpl(root_orient: torch.Tensor, trans: torch.Tensor
 
 # ---------------------------------------------------------------------------------------- deploy
 
+#: The back sensor's frame in the rest pose (columns: tangent, bitangent, normal; SMPL axes, the body
+#: facing +z) of the embedded default body model at beta = 0, as built by the virtual sensors
+#: (test_normalisation checks it against the model). Only the deep-bend part of the heading uses it.
+def _nearest_rotation(m: torch.Tensor) -> torch.Tensor:
+    u, _, vt = torch.linalg.svd(m)
+    return u @ vt
+
+
+BACK_REST_FRAME = _nearest_rotation(torch.tensor([[0.867324, 0.497748, -0.000014],
+                                                  [0.488308, -0.850848, 0.193918],
+                                                  [0.096514, -0.168199, -0.981018]], dtype=torch.float64))
+#: ``(h0, h1)``: the heading is the back normal's for ``|f_xz| >= h1`` and the body yaw for ``<= h0``.
+HEADING_BLEND = (0.25, 0.5)
+
+
+def heading_terms(rotation: torch.Tensor, min_horizontal: float = 1e-3
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``cos(psi)``, ``sin(psi)`` and ``ok`` of the deploy heading of back-sensor rotations ``(..., 3, 3)``
+    (module docstring: the back normal's horizontal direction, flipped where it points away from the
+    body yaw, blended into the body yaw as the normal nears vertical). ``ok`` is False where no
+    direction is defined (``|f_xz| < min_horizontal`` and a body turned upside down); there
+    ``(cos, sin) = (1, 0)``. Shapes ``(...)``. Element-wise operations only (also the compiled
+    per-frame graph of the streaming estimator uses it)."""
+    fx, fz = -rotation[..., 0, 2], -rotation[..., 2, 2]
+    h = torch.sqrt(fx * fx + fz * fz)
+    ok_n = h > min_horizontal
+    hs = torch.where(ok_n, h, torch.ones_like(h))
+    sin_n = torch.where(ok_n, fx / hs, torch.zeros_like(h))
+    cos_n = torch.where(ok_n, fz / hs, torch.ones_like(h))
+    # body yaw: quaternion (q_y, q_w) of R M^T, Shepperd-stable; cos/sin of 2 atan2(q_y, q_w)
+    m = BACK_REST_FRAME.to(rotation)
+    rb = (rotation[..., :, None, :] * m[None, :, :]).sum(-1)  # R M^T, row i col j = sum_k R_ik M_jk
+    q = matrix_to_quaternion(rb)
+    qy, qw = q[..., 1], q[..., 3]
+    r2 = qy * qy + qw * qw
+    ok_b = r2 > 1e-6
+    r2s = torch.where(ok_b, r2, torch.ones_like(r2))
+    cos_b = torch.where(ok_b, (qw * qw - qy * qy) / r2s, torch.ones_like(r2))
+    sin_b = torch.where(ok_b, 2 * qw * qy / r2s, torch.zeros_like(r2))
+    flip = ok_b & (cos_n * cos_b + sin_n * sin_b < 0)
+    sign = torch.where(flip, -torch.ones_like(h), torch.ones_like(h))
+    h0, h1 = HEADING_BLEND
+    w = ((h - h0) / (h1 - h0)).clamp(0.0, 1.0)
+    w = torch.where(ok_b, w, torch.where(ok_n, torch.ones_like(w), torch.zeros_like(w)))
+    c = w * sign * cos_n + (1 - w) * cos_b
+    s = w * sign * sin_n + (1 - w) * sin_b
+    ok = ok_n | ok_b
+    n = torch.sqrt(c * c + s * s)
+    ns = torch.where(ok, n, torch.ones_like(n))
+    return torch.where(ok, c / ns, torch.ones_like(n)), torch.where(ok, s / ns, torch.zeros_like(n)), ok
+
+
 def heading_from_rotation(rotation: torch.Tensor, min_horizontal: float = 1e-3
                           ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Heading ``R_y(psi)`` from the back sensor's rotation.
+    """Heading ``R_y(psi)`` from the back sensor's rotation (:func:`heading_terms`).
 
     Args:
         rotation: ``(..., 3, 3)`` back-sensor rotation (columns = sensor axes; column 2 = the normal,
             pointing out of the back).
-        min_horizontal: below this length of the x-z part of the forward direction the heading is
-            undefined (flagged False, identity returned).
+        min_horizontal: below this length of the x-z part of the forward direction the normal gives
+            no heading (the body yaw still may; where neither does: flagged False, identity returned).
     Returns:
         ``H (..., 3, 3)`` with ``H e_z`` = the horizontal forward direction, and ``ok (...)`` bool.
     """
-    f = -rotation[..., :, 2]
-    fx, fz = f[..., 0], f[..., 2]
-    h = torch.sqrt(fx * fx + fz * fz)
-    ok = h > min_horizontal
-    hs = torch.where(ok, h, torch.ones_like(h))
-    s = torch.where(ok, fx / hs, torch.zeros_like(h))
-    c = torch.where(ok, fz / hs, torch.ones_like(h))
-    o, one = torch.zeros_like(h), torch.ones_like(h)
-    hm = torch.stack([c, o, s, o, one, o, -s, o, c], dim=-1).reshape(h.shape + (3, 3))
+    c, s, ok = heading_terms(rotation, min_horizontal)
+    o, one = torch.zeros_like(c), torch.ones_like(c)
+    hm = torch.stack([c, o, s, o, one, o, -s, o, c], dim=-1).reshape(c.shape + (3, 3))
     return hm, ok
 
 

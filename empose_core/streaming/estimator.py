@@ -67,7 +67,7 @@ from empose_core.errors import EmposeError, InputError
 from empose_core.rotations import (axis_angle_to_matrix, axis_angle_to_quaternion, matrix_to_axis_angle,
                                    quaternion_slerp, quaternion_to_axis_angle, quaternion_to_matrix)
 from empose_core.sensors.measurements import SensorMeasurements
-from empose_core.sensors.normalisation import deploy_normalise, heading_from_rotation
+from empose_core.sensors.normalisation import deploy_normalise, heading_from_rotation, heading_terms
 from empose_core.sensors.offsets import SubjectOffsets
 from empose_core.sensors.sets import ROOT_PROXY_SENSOR, SENSOR_NAMES, canonical_sensor_name
 from empose_core.streaming.fast import NUM_BODY_JOINTS, RenderResult, _mm33, _mv3
@@ -234,13 +234,8 @@ def _deploy_step(p12: torch.Tensor, r12: torch.Tensor, m12: torch.Tensor, origin
     m = m12[_ROOT]
     p_root = torch.where(m, p12[_ROOT], torch.zeros_like(p12[_ROOT]))
     r_root = torch.where(m, r12[_ROOT], torch.zeros_like(r12[_ROOT]))
-    # heading_from_rotation (same operations), the matrix as c A + s B + e_y e_y^T instead of a stack
-    fx, fz = -r_root[0, 2], -r_root[2, 2]
-    hor = torch.sqrt(fx * fx + fz * fz)
-    ok = hor > MIN_HORIZONTAL
-    hs = torch.where(ok, hor, torch.ones_like(hor))
-    sin = torch.where(ok, fx / hs, torch.zeros_like(hor))
-    cos = torch.where(ok, fz / hs, torch.ones_like(hor))
+    # heading_from_rotation's terms, the matrix as c A + s B + e_y e_y^T instead of a stack
+    cos, sin, ok = heading_terms(r_root, MIN_HORIZONTAL)
     h = cos * _HEADING_COS.to(r12) + sin * _HEADING_SIN.to(r12) + _HEADING_UP.to(r12)
     ok = ok & m
     origin = torch.where(m, p_root, origin)
@@ -735,9 +730,7 @@ class StreamingEstimator:
             p12 = torch.zeros(12, 3, dtype=self.dtype, device=self.device).index_copy_(0, scatter, pos)
             r12 = torch.zeros(12, 3, 3, dtype=self.dtype, device=self.device).index_copy_(0, scatter, mats)
             m12 = torch.zeros(12, dtype=torch.bool, device=self.device).index_copy_(0, scatter, ok)
-        # heading_from_rotation's test on the back sensor: |(f_x, f_z)| > MIN_HORIZONTAL, f = -R[:, 2]
-        fxz = r12[_ROOT, 0::2, 2]
-        back_ok = ((fxz * fxz).sum().sqrt() > MIN_HORIZONTAL) & m12[_ROOT]
+        back_ok = heading_terms(r12[_ROOT], MIN_HORIZONTAL)[2] & m12[_ROOT]
         flags = torch.cat([torch.stack([nonfinite.any(), badrot.any(), back_ok]), m12.index_select(0, self.active)])
         nf, br, back, *act = flags.tolist()
         reason = None

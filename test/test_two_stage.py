@@ -132,6 +132,38 @@ def test_analytic_pose_reproduces_the_joint_orientations_and_starts_the_ik():
         ModelConfig(kind="lgd_rnn", sensors="12", analytic_init=True)
 
 
+def test_shape_basis_is_exact_and_least_squares_recovers_the_shape():
+    from empose_core.models.lgd import shape_from_joints
+
+    est = tiny_two_stage(dtype=torch.float64, analytic_init=True)
+    render = JointRenderer(est.body_model)
+    torch.manual_seed(3)
+    theta = 0.5 * torch.randn(2, 8, 66, dtype=torch.float64)
+    beta = torch.randn(2, 10, dtype=torch.float64)
+    x0, dirs = render.shape_basis(theta.reshape(16, 66))
+    joints = render(theta.reshape(16, 66), beta.repeat_interleave(8, 0))[0]
+    # the joints are affine in beta: x0 + dirs beta is exact
+    torch.testing.assert_close(x0 + (dirs @ beta.repeat_interleave(8, 0)[..., None])[..., 0], joints.reshape(16, 66))
+    got = shape_from_joints(theta, joints.reshape(2, 8, 22, 3), render)
+    assert got.shape == (2, 8, 10) and bool((got[:, :1] == got).all())  # one shape per window
+
+    def joint_error(b):  # mean joint distance (m) of the shape b (2, 8, 10) from the true joints
+        x = render(theta.reshape(16, 66), b.reshape(16, 10))[0]
+        return float((x - joints).norm(dim=-1).mean())
+
+    # the joints barely constrain the higher shape components (the ridge keeps them small), but the
+    # fitted shape reproduces the joints to millimetres, against centimetres for the mean shape
+    assert joint_error(got) < 4e-3 and 5 * joint_error(got) < joint_error(torch.zeros_like(got))
+    per_frame = shape_from_joints(theta, joints.reshape(2, 8, 22, 3), render, per_window=False)
+    assert not torch.equal(per_frame[:, :1].expand_as(per_frame), per_frame) and joint_error(per_frame) < 4e-3
+    mask = torch.ones(2, 8, dtype=torch.bool)
+    mask[:, 4:] = False  # frames off the mask do not count
+    noisy = joints.reshape(2, 8, 22, 3).clone()
+    noisy[:, 4:] += 0.3
+    torch.testing.assert_close(shape_from_joints(theta, noisy, render, mask)[:, 0],
+                               shape_from_joints(theta[:, :4], noisy[:, :4], render)[:, 0])
+
+
 def test_two_stage_forward_is_mapper_then_ik():
     est = tiny_two_stage()
     meas = recording(12, seed=1)

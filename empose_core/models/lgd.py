@@ -47,7 +47,8 @@ class LGDConfig:
     use_gradient: bool = True
     faithful_leaked_recon: bool = False
     # IK stage only (the "sensors" are the 22 joints): theta^0 = the local rotations read off the input
-    # joint orientations (analytic_pose) plus the initial MLP's correction, instead of the MLP alone.
+    # joint orientations (analytic_pose) and beta^0 = the least-squares shape of the input joints for
+    # that pose (shape_from_joints), each plus the initial MLP's correction, instead of the MLPs alone.
     analytic_init: bool = False
 
     @property
@@ -73,6 +74,54 @@ def analytic_pose(rotations: torch.Tensor) -> torch.Tensor:
     local = parent_r.transpose(-1, -2) @ rotations
     local = torch.cat([rotations[..., :1, :, :], local[..., 1:, :, :]], dim=-3)
     return matrix_to_axis_angle(local).flatten(-2)
+
+
+#: Ridge weight (per frame, m^2) of :func:`shape_from_joints`: a prior ``lambda ||beta||^2`` against
+#: fitting joint noise with extreme shapes (one unit of beta moves a joint by a few cm).
+SHAPE_RIDGE = 1e-4
+
+
+def solve_shape(x0: torch.Tensor, dirs: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None = None,
+                ridge: float = SHAPE_RIDGE) -> torch.Tensor:
+    """Least-squares shape of joints that are affine in beta for a fixed pose.
+
+    ``x0 (N, T, 66)`` the posed joints at beta = 0, ``dirs (N, T, 66, 10)`` their derivative with respect
+    to beta (exact: the joints are linear in the rest joints), ``target (N, T, 66)`` the joints to fit,
+    ``weight (N, T)`` per-frame weights (e.g. the frame mask; default all 1). Solves
+    ``min_beta sum_t w_t ||x0_t + dirs_t beta - target_t||^2 + ridge * sum_t w_t ||beta||^2`` per row n:
+    returns ``(N, 10)``.
+    """
+    w = torch.ones(x0.shape[:2], dtype=x0.dtype, device=x0.device) if weight is None else weight.to(x0.dtype)
+    wd = dirs * w[..., None, None]
+    a = (wd.transpose(-1, -2) @ dirs).sum(1)  # (N, 10, 10)
+    b = (wd.transpose(-1, -2) @ (target - x0)[..., None]).sum(1)[..., 0]  # (N, 10)
+    k = dirs.shape[-1]
+    reg = ridge * w.sum(1).clamp_min(1.0)[:, None, None] * torch.eye(k, dtype=x0.dtype, device=x0.device)
+    return torch.linalg.solve(a + reg, b)
+
+
+def shape_from_joints(theta: torch.Tensor, joints: torch.Tensor, render, frame_mask: torch.Tensor | None = None,
+                      per_window: bool = True) -> torch.Tensor:
+    """The least-squares shape (:func:`solve_shape`) of joints ``(N, T, 22, 3)`` for poses ``theta (N, T, 66)``.
+
+    ``render`` is the IK's joint renderer; its ``shape_basis(theta (B, 66)) -> (x0 (B, 66), dirs (B, 66, 10))``
+    gives the posed joints at beta = 0 and their derivative (see
+    :class:`~empose_core.models.two_stage.JointRenderer`). ``per_window``: one shape per window (over the
+    frames of ``frame_mask``), else one per frame. Returns ``(N, T, 10)``; no gradient flows through it.
+    """
+    basis = getattr(render, "shape_basis", None)
+    if basis is None:
+        raise ValueError("analytic_init: the renderer has no shape_basis (the IK's JointRenderer has)")
+    n, t = theta.shape[:2]
+    with torch.no_grad():
+        x0, dirs = basis(theta.detach().reshape(n * t, POSE_DIM))
+        tgt = joints.detach().reshape(n * t, -1)
+        if per_window:
+            fm = None if frame_mask is None else frame_mask.reshape(n, t)
+            beta = solve_shape(x0.reshape(n, t, -1), dirs.reshape(n, t, x0.shape[-1], -1), tgt.reshape(n, t, -1), fm)
+            return beta[:, None].expand(n, t, beta.shape[-1])
+        beta = solve_shape(x0[:, None], dirs[:, None], tgt[:, None])
+        return beta.reshape(n, t, -1)
 
 
 def reconstruction_loss(pos: torch.Tensor, rot: torch.Tensor, pos_hat: torch.Tensor,
@@ -116,9 +165,9 @@ class LGDModel(nn.Module):
             if cfg.analytic_init:
                 if cfg.num_sensors != 22 or not cfg.use_orientations:
                     raise ValueError("analytic_init needs the 22 joints with orientations as input (the IK stage)")
-                last = self.pose_init.net[-1]  # start as the analytic pose exactly
-                nn.init.zeros_(last.weight)
-                nn.init.zeros_(last.bias)
+                for mlp in (self.pose_init, self.shape_init):  # start as the analytic pose and shape exactly
+                    nn.init.zeros_(mlp.net[-1].weight)
+                    nn.init.zeros_(mlp.net[-1].bias)
         self.pose_iter = MLP(cfg.iter_dim, POSE_DIM, cfg.hidden, cfg.num_blocks, cfg.mlp_dropout, cfg.batch_norm)
         self.shape_iter = MLP(cfg.iter_dim, SHAPE_DIM, cfg.hidden, cfg.num_blocks, cfg.mlp_dropout, cfg.batch_norm)
 
@@ -157,6 +206,7 @@ class LGDModel(nn.Module):
         theta, beta, state = self.initial_estimate(x, state)
         if cfg.analytic_init:
             theta = theta + analytic_pose(rotations)
+            beta = beta + shape_from_joints(theta, positions, render, frame_mask, per_window=cfg.average_shape)
         if cfg.average_shape:
             beta = self._average(beta, frame_mask)
         flat = lambda a: a.reshape((n * t,) + a.shape[2:])  # noqa: E731

@@ -101,6 +101,13 @@ class JointRenderer:
         self.body_model = body_model
         self.full_mesh = full_mesh  # the reference way (benchmarks): a full mesh forward for the joints
 
+    def shape_basis(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``theta (B, 66)`` -> the 22 posed joints at beta = 0 ``(B, 66)`` and their derivative with respect
+        to beta ``(B, 66, 10)`` (:meth:`BodyModel.joint_shape_basis`)."""
+        x0, dirs = self.body_model.joint_shape_basis(theta.reshape(-1, NUM_JOINTS, 3))
+        b = theta.shape[0]
+        return x0[:, :NUM_JOINTS].reshape(b, -1), dirs[:, :NUM_JOINTS].reshape(b, NUM_JOINTS * 3, -1)
+
     def __call__(self, theta: torch.Tensor, beta: torch.Tensor):
         bm = self.body_model
         out = (bm if self.full_mesh else bm.forward_joints)(theta.reshape(-1, NUM_JOINTS, 3), beta)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import torch
 
 from empose_core.errors import InputError
-from empose_core.models.lgd import POSE_DIM, analytic_pose
+from empose_core.models.lgd import POSE_DIM, analytic_pose, solve_shape
 from empose_core.models.two_stage import NUM_JOINTS, joint_inputs_features
 from empose_core.streaming.fast import (_LOSS_EPS, FusedMLPPair, LeanLSTM, LeanModel, LeanRenderer,
                                         _axis_angle_backward, _chain_backward, _iteration_const_dim, _mix, _mtv3,
@@ -136,11 +136,27 @@ class LeanTwoStage(LeanModel):
         """Mapper step(s) and the IK's initial estimate: ``x (B, D)`` sensor features -> packed
         ``[theta0 | x_ik]`` ``(B, 66 + 264)``, beta0 ``(B, 10)``, state."""
         h, state = self.lstm.sequence(x, state) if sequence else self.lstm.step(x, state)
-        _, r, xik = self._mapper_outputs(h)
+        j, r, xik = self._mapper_outputs(h)
         th, be = self.init_mlps(xik)
         if self.analytic_init:
             th = th + analytic_pose(r)
+            be = be + self._shape_from_joints(th, j)
         return torch.cat([th, xik], -1), be, state
+
+    def _shape_from_joints(self, theta: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
+        """Per-row least-squares shape ``(B, 10)`` of ``joints (B, 22, 3)`` for ``theta (B, 66)``
+        (:func:`~empose_core.models.lgd.solve_shape`): the joints are linear in the rest joints, so the
+        forward kinematics of the template and of each joint shape direction give ``x0`` and the
+        derivative."""
+        r = self.renderer
+        b = theta.shape[0]
+        k = r.joint_shapedirs.shape[0]
+        rloc = _rodrigues(theta.reshape(b, NUM_JOINTS, 3), r.skew_basis, r.eye3)
+        rest = torch.cat([r.joint_template.reshape(1, NUM_JOINTS, 3), r.joint_shapedirs.reshape(k, NUM_JOINTS, 3)])
+        rloc = rloc[:, None].expand(b, k + 1, NUM_JOINTS, 3, 3).reshape(-1, NUM_JOINTS, 3, 3)
+        _, x, _, _ = r.forward_kinematics(rloc, rest[None].expand(b, k + 1, NUM_JOINTS, 3).reshape(-1, NUM_JOINTS, 3))
+        x = x.reshape(b, k + 1, NUM_JOINTS * 3)
+        return solve_shape(x[:, None, 0], x[:, None, 1:].transpose(-1, -2), joints.reshape(b, 1, -1))
 
     def _ik_steps(self, xik: torch.Tensor, theta: torch.Tensor, beta: torch.Tensor,
                   keep: torch.Tensor | float) -> tuple[torch.Tensor, torch.Tensor]:

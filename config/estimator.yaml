@@ -21,7 +21,7 @@ empose_estimator:
     threads: 1
     # torch.compile the per-frame path at start-up (about 1 min; roughly halves the latency; falls back to eager when no compiler is available).
     compile: false
-    # Weight format of the per-frame path: 'float32' (as trained) or 'int8' (weight-only int8 LSTM and LGD matrices, CPU only: faster at batch 1; joints differ from float32 by under 1 mm on average; docs/streaming.md).
+    # Weight format of the per-frame path: 'float32' (as trained) or 'int8' (weight-only int8 LSTM and LGD matrices, CPU only: faster at batch 1; LGD RNN joints differ from float32 by under 1 mm on average; docs/streaming.md).
     weights: float32
     # A NaN or non-unit-quaternion reading marked valid drops that sensor ('sensor') or the whole frame ('frame').
     bad_reading: sensor

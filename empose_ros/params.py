@@ -380,8 +380,9 @@ class EstimatorParams:
     compile: bool = param(False, "torch.compile the per-frame path at start-up (about 1 min; roughly halves "
                           "the latency; falls back to eager when no compiler is available).")
     weights: str = param("float32", "Weight format of the per-frame path: 'float32' (as trained) or 'int8' "
-                         "(weight-only int8 LSTM and LGD matrices, CPU only: faster at batch 1; joints differ "
-                         "from float32 by under 1 mm on average; docs/streaming.md).", choices=("float32", "int8"))
+                         "(weight-only int8 LSTM and LGD matrices, CPU only: faster at batch 1; LGD RNN joints "
+                         "differ from float32 by under 1 mm on average; docs/streaming.md).",
+                         choices=("float32", "int8"))
     bad_reading: str = param("sensor", "A NaN or non-unit-quaternion reading marked valid drops that sensor "
                              "('sensor') or the whole frame ('frame').", choices=("sensor", "frame"))
     reset_gap_s: float = param(0.5, "A gap in the stream longer than this (s) resets the estimator.", min=0.0,

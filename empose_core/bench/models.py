@@ -224,6 +224,10 @@ def bench_stream(estimator, meas, stamps, frames: int, threads: int, warmup: int
     from empose_core.streaming import StreamingEstimator
 
     warmup = min(100, frames) if warmup is None else warmup
+    if compile:
+        # every StreamingEstimator compiles the same method, and dynamo allows 8 compilations of one
+        # function per process: a suite of several models would hit that limit and run eagerly
+        torch.compiler.reset()
     se = StreamingEstimator(estimator, threads=threads, shape_warmup_s=2.0, compile=compile, weights=weights)
     if compile and not se.compiled:
         return {"compiled": False}

@@ -46,7 +46,7 @@ from typing import Sequence
 import torch
 
 from empose_core.errors import InputError
-from empose_core.rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_quaternion
+from empose_core.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from empose_core.sensors.measurements import SensorMeasurements
 from empose_core.sensors.sets import ROOT_PROXY_SENSOR, canonical_sensor_name
 
@@ -220,16 +220,19 @@ def heading_terms(rotation: torch.Tensor, min_horizontal: float = 1e-3
     hs = torch.where(ok_n, h, torch.ones_like(h))
     sin_n = torch.where(ok_n, fx / hs, torch.zeros_like(h))
     cos_n = torch.where(ok_n, fz / hs, torch.ones_like(h))
-    # body yaw: quaternion (q_y, q_w) of R M^T, Shepperd-stable; cos/sin of 2 atan2(q_y, q_w)
+    # body yaw psi_b = 2 atan2(q_y, q_w) of B = R M^T; with 4 q_w^2 = 1 + tr B, 4 q_y^2 = 1 - b00 + b11 - b22
+    # and 4 q_w q_y = b02 - b20: (cos, sin) psi_b = (b00 + b22, b02 - b20) / (1 + b11), i.e. that vector
+    # normalised (undefined only for a body upside down, b11 = -1). Five entries of B, as row dots.
     m = BACK_REST_FRAME.to(rotation)
-    rb = (rotation[..., :, None, :] * m[None, :, :]).sum(-1)  # R M^T, row i col j = sum_k R_ik M_jk
-    q = matrix_to_quaternion(rb)
-    qy, qw = q[..., 1], q[..., 3]
-    r2 = qy * qy + qw * qw
-    ok_b = r2 > 1e-6
-    r2s = torch.where(ok_b, r2, torch.ones_like(r2))
-    cos_b = torch.where(ok_b, (qw * qw - qy * qy) / r2s, torch.ones_like(r2))
-    sin_b = torch.where(ok_b, 2 * qw * qy / r2s, torch.zeros_like(r2))
+    r0, r2 = rotation[..., 0, :], rotation[..., 2, :]
+    m0, m2 = m[0], m[2]
+    cb = (r0 * m0).sum(-1) + (r2 * m2).sum(-1)
+    sb = (r0 * m2).sum(-1) - (r2 * m0).sum(-1)
+    nb = torch.sqrt(cb * cb + sb * sb)
+    ok_b = nb > 1e-6
+    nbs = torch.where(ok_b, nb, torch.ones_like(nb))
+    cos_b = torch.where(ok_b, cb / nbs, torch.ones_like(nb))
+    sin_b = torch.where(ok_b, sb / nbs, torch.zeros_like(nb))
     flip = ok_b & (cos_n * cos_b + sin_n * sin_b < 0)
     sign = torch.where(flip, -torch.ones_like(h), torch.ones_like(h))
     h0, h1 = HEADING_BLEND

@@ -307,3 +307,13 @@ def test_deploy_frame_root_index_error():
     r = torch.eye(3, dtype=D).expand(1, 2, 3, 3, 3)
     with pytest.raises(InputError, match="root_index"):
         deploy_frame(p, r, torch.ones(1, 2, 3, dtype=torch.bool), root_index=5)
+
+
+def test_heading_ok_equals_the_ok_of_heading_terms():
+    from empose_core.sensors.normalisation import heading_ok
+
+    gen = torch.Generator().manual_seed(11)
+    r = torch.cat([_random_rotations(gen, (200,)), torch.zeros(3, 3, 3, dtype=D),
+                   (rotation_about_axis("x", torch.tensor(math.pi, dtype=D)) @ BACK_REST_FRAME)[None]])
+    ok = heading_ok(r)
+    assert torch.equal(ok, heading_terms(r)[2]) and bool(ok[:200].all()) and not bool(ok[200:203].any())

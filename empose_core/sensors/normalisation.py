@@ -206,6 +206,26 @@ BACK_REST_FRAME = _nearest_rotation(torch.tensor([[0.867324, 0.497748, -0.000014
 HEADING_BLEND = (0.25, 0.5)
 
 
+_MIN_BODY_YAW = 1e-6
+
+
+def _body_yaw_vector(rotation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(b00 + b22, b02 - b20)`` of ``B = R M^T`` (``M`` = :data:`BACK_REST_FRAME`): the unnormalised
+    (cos, sin) of the body yaw, see :func:`heading_terms`."""
+    m = BACK_REST_FRAME.to(rotation)
+    r0, r2 = rotation[..., 0, :], rotation[..., 2, :]
+    cb = (r0 * m[0]).sum(-1) + (r2 * m[2]).sum(-1)
+    sb = (r0 * m[2]).sum(-1) - (r2 * m[0]).sum(-1)
+    return cb, sb
+
+
+def heading_ok(rotation: torch.Tensor, min_horizontal: float = 1e-3) -> torch.Tensor:
+    """The ``ok`` of :func:`heading_terms` alone (fewer operations, for checks outside the model graph)."""
+    fx, fz = rotation[..., 0, 2], rotation[..., 2, 2]
+    cb, sb = _body_yaw_vector(rotation)
+    return (torch.sqrt(fx * fx + fz * fz) > min_horizontal) | (torch.sqrt(cb * cb + sb * sb) > _MIN_BODY_YAW)
+
+
 def heading_terms(rotation: torch.Tensor, min_horizontal: float = 1e-3
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``cos(psi)``, ``sin(psi)`` and ``ok`` of the deploy heading of back-sensor rotations ``(..., 3, 3)``
@@ -223,13 +243,9 @@ def heading_terms(rotation: torch.Tensor, min_horizontal: float = 1e-3
     # body yaw psi_b = 2 atan2(q_y, q_w) of B = R M^T; with 4 q_w^2 = 1 + tr B, 4 q_y^2 = 1 - b00 + b11 - b22
     # and 4 q_w q_y = b02 - b20: (cos, sin) psi_b = (b00 + b22, b02 - b20) / (1 + b11), i.e. that vector
     # normalised (undefined only for a body upside down, b11 = -1). Five entries of B, as row dots.
-    m = BACK_REST_FRAME.to(rotation)
-    r0, r2 = rotation[..., 0, :], rotation[..., 2, :]
-    m0, m2 = m[0], m[2]
-    cb = (r0 * m0).sum(-1) + (r2 * m2).sum(-1)
-    sb = (r0 * m2).sum(-1) - (r2 * m0).sum(-1)
+    cb, sb = _body_yaw_vector(rotation)
     nb = torch.sqrt(cb * cb + sb * sb)
-    ok_b = nb > 1e-6
+    ok_b = nb > _MIN_BODY_YAW
     nbs = torch.where(ok_b, nb, torch.ones_like(nb))
     cos_b = torch.where(ok_b, cb / nbs, torch.ones_like(nb))
     sin_b = torch.where(ok_b, sb / nbs, torch.zeros_like(nb))

@@ -67,7 +67,7 @@ from empose_core.errors import EmposeError, InputError
 from empose_core.rotations import (axis_angle_to_matrix, axis_angle_to_quaternion, matrix_to_axis_angle,
                                    quaternion_slerp, quaternion_to_axis_angle, quaternion_to_matrix)
 from empose_core.sensors.measurements import SensorMeasurements
-from empose_core.sensors.normalisation import deploy_normalise, heading_from_rotation, heading_terms
+from empose_core.sensors.normalisation import deploy_normalise, heading_ok, heading_terms
 from empose_core.sensors.offsets import SubjectOffsets
 from empose_core.sensors.sets import ROOT_PROXY_SENSOR, SENSOR_NAMES, canonical_sensor_name
 from empose_core.streaming.fast import NUM_BODY_JOINTS, RenderResult, _mm33, _mv3
@@ -730,7 +730,7 @@ class StreamingEstimator:
             p12 = torch.zeros(12, 3, dtype=self.dtype, device=self.device).index_copy_(0, scatter, pos)
             r12 = torch.zeros(12, 3, 3, dtype=self.dtype, device=self.device).index_copy_(0, scatter, mats)
             m12 = torch.zeros(12, dtype=torch.bool, device=self.device).index_copy_(0, scatter, ok)
-        back_ok = heading_terms(r12[_ROOT], MIN_HORIZONTAL)[2] & m12[_ROOT]
+        back_ok = heading_ok(r12[_ROOT], MIN_HORIZONTAL) & m12[_ROOT]
         flags = torch.cat([torch.stack([nonfinite.any(), badrot.any(), back_ok]), m12.index_select(0, self.active)])
         nf, br, back, *act = flags.tolist()
         reason = None
@@ -774,8 +774,7 @@ class StreamingEstimator:
         """Per-frame (any model sensor valid, back sensor usable for the heading, active mask rows)."""
         p12, r12, m12 = arrays
         act = m12.index_select(1, self.active)
-        _, ok = heading_from_rotation(r12[:, _ROOT], MIN_HORIZONTAL)
-        back_ok = ok & m12[:, _ROOT]
+        back_ok = heading_ok(r12[:, _ROOT], MIN_HORIZONTAL) & m12[:, _ROOT]
         return act.any(-1), back_ok, act
 
     def step(self, frame: TrackerInput) -> BodyEstimate:

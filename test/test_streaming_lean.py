@@ -84,6 +84,8 @@ def test_fused_mlp_pair_constant_part_equals_the_modules():
         for got in (pair(z), pair.iterate(pair.constant(z[:, :d]), z[:, d:])):
             torch.testing.assert_close(got[0], a, atol=1e-10, rtol=0)
             torch.testing.assert_close(got[1], b, atol=1e-10, rtol=0)
+        # the held-shape step: the first MLP alone, from its own constant part
+        torch.testing.assert_close(pair.iterate_a(pair.constant_a(z[:, :d]), z[:, d:]), a, atol=1e-10, rtol=0)
 
 
 def test_lean_lstm_step_equals_nn_lstm():
@@ -205,9 +207,10 @@ class _GraphCounter:
 
 @pytest.mark.parametrize("kind,shape_update", [("lgd_rnn", "freeze"), ("lgd_rnn", "ema"), ("two_stage", "freeze")])
 def test_one_graph_serves_the_whole_stream(kind, shape_update):
-    """Warm-up and fixed-shape frames, dropouts, a missing back sensor and a gap reset all run the same
-    traced per-frame graph (a recompilation in a live stream would stall it for minutes), and the
-    traced graph gives the eager results."""
+    """The stream runs exactly two traced per-frame graphs, one per shape phase (warm-up: free shape;
+    then held shape, where the LGD steps skip the shape MLP): dropouts, a missing back sensor and a gap
+    reset back into the warm-up add none (a recompilation in a live stream would stall it for
+    minutes), and the traced graphs give the eager results."""
     from test_two_stage import tiny_two_stage
 
     est = tiny_estimator("6") if kind == "lgd_rnn" else tiny_two_stage()
@@ -227,7 +230,7 @@ def test_one_graph_serves_the_whole_stream(kind, shape_update):
         traced = stream(se, frames_of(meas, stamps, mask))
     finally:
         torch._dynamo.reset()
-    assert counter.graphs == 1
+    assert counter.graphs == 2
     assert se.stats.gap_resets == 1 and se.stats.shape_frozen > 0
     for a, b in zip(traced, eager):
         assert a.valid == b.valid and a.reason == b.reason and a.path == b.path

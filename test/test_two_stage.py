@@ -144,18 +144,25 @@ def test_shape_basis_is_exact_and_least_squares_recovers_the_shape():
     joints = render(theta.reshape(16, 66), beta.repeat_interleave(8, 0))[0]
     # the joints are affine in beta: x0 + dirs beta is exact
     torch.testing.assert_close(x0 + (dirs @ beta.repeat_interleave(8, 0)[..., None])[..., 0], joints.reshape(16, 66))
+    # the bones, turned into their parents' rest frames, are the rest bones of beta: exact too
+    bx0, bdirs, btarget = render.bone_basis(theta.reshape(16, 66), joints)
+    torch.testing.assert_close(bx0 + (bdirs @ beta.repeat_interleave(8, 0)[..., None])[..., 0], btarget)
     got = shape_from_joints(theta, joints.reshape(2, 8, 22, 3), render)
     assert got.shape == (2, 8, 10) and bool((got[:, :1] == got).all())  # one shape per window
+    # fitted to bones: moving the whole skeleton changes nothing
+    shift = torch.tensor([0.1, -0.2, 0.3], dtype=torch.float64)
+    torch.testing.assert_close(shape_from_joints(theta, joints.reshape(2, 8, 22, 3) + shift, render), got)
 
     def joint_error(b):  # mean joint distance (m) of the shape b (2, 8, 10) from the true joints
         x = render(theta.reshape(16, 66), b.reshape(16, 10))[0]
         return float((x - joints).norm(dim=-1).mean())
 
     # the joints barely constrain the higher shape components (the ridge keeps them small), but the
-    # fitted shape reproduces the joints to millimetres, against centimetres for the mean shape
-    assert joint_error(got) < 4e-3 and 5 * joint_error(got) < joint_error(torch.zeros_like(got))
+    # fitted shape reproduces the joints to millimetres (the bones do not see where the pelvis sits),
+    # against centimetres for the mean shape
+    assert joint_error(got) < 5e-3 and 5 * joint_error(got) < joint_error(torch.zeros_like(got))
     per_frame = shape_from_joints(theta, joints.reshape(2, 8, 22, 3), render, per_window=False)
-    assert not torch.equal(per_frame[:, :1].expand_as(per_frame), per_frame) and joint_error(per_frame) < 4e-3
+    assert not torch.equal(per_frame[:, :1].expand_as(per_frame), per_frame) and joint_error(per_frame) < 5e-3
     mask = torch.ones(2, 8, dtype=torch.bool)
     mask[:, 4:] = False  # frames off the mask do not count
     noisy = joints.reshape(2, 8, 22, 3).clone()
@@ -246,7 +253,7 @@ def test_two_stage_streaming_equals_library_estimator_per_frame(analytic_init):
     assert all(o.valid and o.path == "two_stage" for o in outs)
     theta, beta, _, _ = library_per_frame(est, meas, mask, off)
     torch.testing.assert_close(stacked(outs, "pose")[:, 1:].reshape(-1, 63), theta[:, 3:], atol=2e-5, rtol=0)
-    torch.testing.assert_close(stacked(outs, "betas"), beta, atol=2e-5, rtol=0)
+    torch.testing.assert_close(stacked(outs, "betas"), beta, atol=2e-5, rtol=2e-6)  # untrained: |beta| ~ 30
 
 
 @pytest.mark.parametrize("analytic_init", [False, True])

@@ -108,6 +108,30 @@ class JointRenderer:
         b = theta.shape[0]
         return x0[:, :NUM_JOINTS].reshape(b, -1), dirs[:, :NUM_JOINTS].reshape(b, NUM_JOINTS * 3, -1)
 
+    def bone_basis(self, theta: torch.Tensor, joints: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The least-squares terms of the shape from the 21 bones of ``joints (B, 22, 3)`` in pose
+        ``theta (B, 66)``: each bone ``J_j - J_parent(j) = G_parent(j) (R_j - R_parent(j))(beta)`` with
+        ``G`` the global joint rotations and ``R(beta)`` the rest joints, affine in beta. Returns the rest
+        bones at beta = 0 ``(B, 63)``, their derivative with respect to beta ``(B, 63, 10)`` and the
+        joints' bones turned into their parents' rest frames ``G_parent^T (J_j - J_parent)`` ``(B, 63)``
+        (metres)."""
+        from empose_core.bodymodel.skeleton import SMPL_BODY_PARENTS
+
+        bm = self.body_model
+        b = theta.shape[0]
+        child = list(range(1, NUM_JOINTS))
+        parent = [SMPL_BODY_PARENTS[j] for j in child]
+        g = bm.forward_joints(theta.reshape(b, NUM_JOINTS, 3),
+                              torch.zeros(b, bm.num_betas, dtype=theta.dtype, device=theta.device)).joint_rotations
+        j = joints.reshape(b, NUM_JOINTS, 3)
+        target = (g[:, parent].transpose(-1, -2) @ (j[:, child] - j[:, parent])[..., None])[..., 0]
+        t0 = bm.joint_template.reshape(-1, 3)
+        sd = bm.joint_shapedirs.reshape(bm.num_betas, -1, 3)
+        x0 = (t0[child] - t0[parent]).reshape(1, -1).expand(b, -1)
+        dirs = (sd[:, child] - sd[:, parent]).permute(1, 2, 0).reshape(1, 3 * len(child), -1).expand(b, -1, -1)
+        return x0, dirs, target.reshape(b, -1)
+
     def __call__(self, theta: torch.Tensor, beta: torch.Tensor):
         bm = self.body_model
         out = (bm if self.full_mesh else bm.forward_joints)(theta.reshape(-1, NUM_JOINTS, 3), beta)

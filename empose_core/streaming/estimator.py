@@ -418,8 +418,6 @@ class StreamingEstimator:
             # the graph on that aliasing and compile a second graph for the frames after the warm-up
             self._zero_shape = tuple(torch.zeros(1, 10, **f) for _ in range(3))
             self._zero_rate = torch.zeros((), **f)
-            self._flags_true = torch.ones(1, 1, dtype=torch.bool, device=self.device)
-            self._flags_false = torch.zeros(1, 1, dtype=torch.bool, device=self.device)
             self._zero_state = None
             if self.lean.recurrent:
                 lstm = self.lean.lstm.module if self.lean.lstm is not None else est.net.rnn
@@ -928,7 +926,7 @@ class StreamingEstimator:
         ref = ctx.normaliser
         frame = self._core if self._core is not None else self._frame
         out = frame(p12, r12, m12, ref.origin, ref.heading, ref.have, h, c,
-                    self._flags_true if fixed else self._flags_false,
+                    fixed,
                     shape.mean_beta[None] if fixed else zero_mean, shape.mean_beta0[None] if fixed else zero_mean0,
                     shape.deviation[None] if fixed else zero_dev, rate)
         beta, beta0, dev, h, c, ref.origin, ref.heading, ref.have, mask, finite = out[:10]

@@ -529,6 +529,9 @@ class FusedMLPPair:
         self.const_dim = const_dim
         self.w0_const = maybe_int8(self.w0[:const_dim].contiguous(), weights)  # (const_dim, 2H)
         self.w0_var = maybe_int8(self.w0[const_dim:].contiguous(), weights)  # (D - const_dim, 2H)
+        # the first MLP's columns alone: an LGD step that holds the shape never uses the second output
+        self.w0_const_a = maybe_int8(self.w0[:const_dim, :self.hidden].contiguous(), weights)
+        self.w0_var_a = maybe_int8(self.w0[const_dim:, :self.hidden].contiguous(), weights)
         self.w0 = maybe_int8(self.w0, weights)
         self.slope0 = torch.cat([la[0][2].expand(self.hidden), lb[0][2].expand(self.hidden)]).to(**f)
         # float: the two hidden layers of a depth in one batched product; int8: two weight-only products
@@ -566,6 +569,19 @@ class FusedMLPPair:
     def iterate(self, const: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The outputs for inputs ``[x | z]`` from ``const = constant(x)`` and ``z (B, D - const_dim)``."""
         return self._rest(addmm(const, z, self.w0_var))
+
+    def constant_a(self, x: torch.Tensor) -> torch.Tensor:
+        """The first MLP's part of :meth:`constant`: ``(B, H)``."""
+        return addmm(self.b0[:self.hidden], x, self.w0_const_a)
+
+    def iterate_a(self, const_a: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """The first MLP's output of :meth:`iterate` alone, from ``const_a = constant_a(x)``: ``(B, A)``.
+        Reads half the weights: what an LGD step with the shape held needs (its shape update is dropped)."""
+        h = torch.nn.functional.prelu(addmm(const_a, z, self.w0_var_a), self.slope0[:self.hidden])
+        for w, bias, slope in self.hidden_layers:
+            h = w[0].addmm(bias[0], h) if self.int8_hidden else torch.addmm(bias[0], h, w[0])
+            h = torch.where(h > 0, h, h * slope[0])
+        return torch.addmm(self.b_a, h, self.w_a)
 
 
 def _iteration_const_dim(pose_mlp: nn.Module, shape_mlp: nn.Module, use_gradient: bool) -> int:
@@ -718,16 +734,17 @@ class LeanModel:
         return net.pose(h), net.shape.mlp(h), state
 
     def frame_core(self, pos: torch.Tensor, rot: torch.Tensor, mask: torch.Tensor, h: torch.Tensor | None,
-                   c: torch.Tensor | None, fixed: torch.Tensor, mean_beta: torch.Tensor, mean_beta0: torch.Tensor,
+                   c: torch.Tensor | None, fixed: bool, mean_beta: torch.Tensor, mean_beta0: torch.Tensor,
                    deviation: torch.Tensor, rate: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """One frame of one stream as a pure tensor function (``torch.compile``-able: no Python state).
+        """One frame of one stream as a pure tensor function (``torch.compile``-able: no Python state;
+        ``fixed`` is a constant of the compiled graph, so a stream uses two graphs).
 
         Args:
             pos ``(1, M, 3)``, rot ``(1, M, 3, 3)``, mask ``(1, M)``: normalised, zero-filled inputs.
             h, c: LSTM state ``(L, 1, H)`` (None for non-recurrent models).
-            fixed: ``(1, 1)`` bool, hold the shape at ``mean_beta + deviation'`` with
+            fixed: hold the shape at ``mean_beta + deviation'`` with
                 ``deviation' = deviation + rate (beta0 - mean_beta0 - deviation)`` (EMA; ``rate`` = 0
-                for 'freeze'); False = free shape (warm-up).
+                for 'freeze'); the LGD steps then evaluate only the pose MLP. False = free shape (warm-up).
         Returns:
             theta, beta, beta0, deviation', the final render's positions, rotations, joints,
             joint_rotations, reference, rest_pelvis, pos_residual, rot_residual, h, c.
@@ -735,22 +752,32 @@ class LeanModel:
         x = self.features(pos, rot, mask)
         theta, beta0, state = self.initial(x, None if h is None else (h, c))
         dev = deviation + rate * (beta0 - mean_beta0 - deviation)
-        beta = torch.where(fixed, mean_beta + dev, beta0)
-        keep = (~fixed).to(beta.dtype)
-        r = self.renderer
-        const = self.iter_mlps.constant(x) if self.num_iterations else None
-        for _ in range(self.num_iterations):
-            z = [theta, beta]
-            if self.use_gradient:
-                res = r.render(theta, beta, pos, rot, mask, grad=True)
-                z += [res.grad_theta, res.grad_beta]
-            d_theta, d_beta = self.iter_mlps.iterate(const, torch.cat(z, -1))
-            theta = theta + self.step_size * d_theta
-            beta = beta + self.step_size * d_beta * keep
-        fin = r.render(theta, beta, pos, rot, mask)
+        beta = mean_beta + dev if fixed else beta0
+        theta, beta = self._steps(x, pos, rot, mask, theta, beta, fixed)
+        fin = self.renderer.render(theta, beta, pos, rot, mask)
         h, c = (None, None) if state is None else state
         return (theta, beta, beta0, dev, fin.positions, fin.rotations, fin.joints, fin.joint_rotations, fin.reference,
                 fin.rest_pelvis, fin.pos_residual, fin.rot_residual, h, c)
+
+    def _steps(self, x: torch.Tensor, positions: torch.Tensor, rotations: torch.Tensor, mask: torch.Tensor,
+               theta: torch.Tensor, beta: torch.Tensor, hold_shape: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """The N LGD steps from (theta, beta); ``hold_shape``: keep beta (only the pose MLP is evaluated)."""
+        if not self.num_iterations:
+            return theta, beta
+        r, mlps = self.renderer, self.iter_mlps
+        const = mlps.constant_a(x) if hold_shape else mlps.constant(x)
+        for _ in range(self.num_iterations):
+            z = [theta, beta]
+            if self.use_gradient:
+                res = r.render(theta, beta, positions, rotations, mask, grad=True)
+                z += [res.grad_theta, res.grad_beta]
+            if hold_shape:
+                theta = theta + self.step_size * mlps.iterate_a(const, torch.cat(z, -1))
+            else:
+                d_theta, d_beta = mlps.iterate(const, torch.cat(z, -1))
+                theta = theta + self.step_size * d_theta
+                beta = beta + self.step_size * d_beta
+        return theta, beta
 
     def refine(self, x: torch.Tensor, positions: torch.Tensor, rotations: torch.Tensor, mask: torch.Tensor,
                theta: torch.Tensor, beta: torch.Tensor, fixed_beta: torch.Tensor | None = None
@@ -761,17 +788,6 @@ class LeanModel:
         their shape update is dropped). Returns theta ``(B, 66)``, beta ``(B, 10)``, the final render."""
         if fixed_beta is not None:
             beta = fixed_beta
-        r = self.renderer
-        alpha = self.step_size if self.iter_mlps is not None else 0.0
-        const = self.iter_mlps.constant(x) if self.num_iterations else None
-        for _ in range(self.num_iterations):
-            z = [theta, beta]
-            if self.use_gradient:
-                res = r.render(theta, beta, positions, rotations, mask, grad=True)
-                z += [res.grad_theta, res.grad_beta]
-            d_theta, d_beta = self.iter_mlps.iterate(const, torch.cat(z, -1))
-            theta = theta + alpha * d_theta
-            if fixed_beta is None:
-                beta = beta + alpha * d_beta
-        final = r.render(theta, beta, positions, rotations, mask, grad=False)
+        theta, beta = self._steps(x, positions, rotations, mask, theta, beta, fixed_beta is not None)
+        final = self.renderer.render(theta, beta, positions, rotations, mask, grad=False)
         return theta, beta, final

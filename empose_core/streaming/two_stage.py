@@ -119,6 +119,17 @@ class LeanTwoStage(LeanModel):
                                       const_dim=_iteration_const_dim(net.ik.pose_iter, net.ik.shape_iter,
                                                                      self.use_gradient), weights=weights)
         self.mapper = net.mapper
+        # rest bones (child minus parent, beta = 0) and their shape derivative, for _shape_from_joints
+        from empose_core.bodymodel.skeleton import SMPL_BODY_PARENTS
+
+        parent = [SMPL_BODY_PARENTS[j] for j in range(1, NUM_JOINTS)]
+        r = self.renderer
+        t0 = r.joint_template.reshape(-1, 3)[:NUM_JOINTS]
+        sd = r.joint_shapedirs.reshape(r.joint_shapedirs.shape[0], -1, 3)[:, :NUM_JOINTS]
+        self._bone_parent = torch.tensor(parent, dtype=torch.long, device=self.device)
+        self._bone_x0_rest = t0[None]
+        self._bone_x0 = (t0[1:] - t0[parent]).reshape(1, 1, -1)
+        self._bone_dirs = (sd[:, 1:] - sd[:, parent]).permute(1, 2, 0).reshape(1, 1, 3 * len(parent), -1)
 
     @property
     def recurrent(self) -> bool:
@@ -144,34 +155,38 @@ class LeanTwoStage(LeanModel):
         return torch.cat([th, xik], -1), be, state
 
     def _shape_from_joints(self, theta: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
-        """Per-row least-squares shape ``(B, 10)`` of ``joints (B, 22, 3)`` for ``theta (B, 66)``
-        (:func:`~empose_core.models.lgd.solve_shape`): the joints are linear in the rest joints, so the
-        forward kinematics of the template and of each joint shape direction give ``x0`` and the
-        derivative."""
+        """Per-row least-squares shape ``(B, 10)`` of the bones of ``joints (B, 22, 3)`` for ``theta (B, 66)``
+        (as :func:`~empose_core.models.lgd.shape_from_joints`, one row a window): each bone turned into
+        its parent's rest frame is fitted to the rest bones of beta."""
         r = self.renderer
         b = theta.shape[0]
-        k = r.joint_shapedirs.shape[0]
         rloc = _rodrigues(theta.reshape(b, NUM_JOINTS, 3), r.skew_basis, r.eye3)
-        rest = torch.cat([r.joint_template.reshape(1, NUM_JOINTS, 3), r.joint_shapedirs.reshape(k, NUM_JOINTS, 3)])
-        rloc = rloc[:, None].expand(b, k + 1, NUM_JOINTS, 3, 3).reshape(-1, NUM_JOINTS, 3, 3)
-        _, x, _, _ = r.forward_kinematics(rloc, rest[None].expand(b, k + 1, NUM_JOINTS, 3).reshape(-1, NUM_JOINTS, 3))
-        x = x.reshape(b, k + 1, NUM_JOINTS * 3)
-        return solve_shape(x[:, None, 0], x[:, None, 1:].transpose(-1, -2), joints.reshape(b, 1, -1))
+        _, _, gp, _ = r.forward_kinematics(rloc, self._bone_x0_rest.expand(b, NUM_JOINTS, 3))
+        j = joints.reshape(b, NUM_JOINTS, 3)
+        d = _mtv3(gp[:, 1:], j[:, 1:] - j.index_select(1, self._bone_parent))  # (B, 21, 3)
+        k = self._bone_dirs.shape[-1]
+        return solve_shape(self._bone_x0.expand(b, 1, -1), self._bone_dirs.expand(b, 1, -1, k), d.reshape(b, 1, -1))
 
     def _ik_steps(self, xik: torch.Tensor, theta: torch.Tensor, beta: torch.Tensor,
-                  keep: torch.Tensor | float) -> tuple[torch.Tensor, torch.Tensor]:
+                  hold_shape: bool) -> tuple[torch.Tensor, torch.Tensor]:
         b = xik.shape[0]
         tj = xik[:, :NUM_JOINTS * 3].reshape(b, NUM_JOINTS, 3)
         tr = xik[:, NUM_JOINTS * 3:].reshape(b, NUM_JOINTS, 3, 3)
-        const = self.iter_mlps.constant(xik) if self.num_iterations else None
+        if not self.num_iterations:
+            return theta, beta
+        mlps = self.iter_mlps
+        const = mlps.constant_a(xik) if hold_shape else mlps.constant(xik)
         for _ in range(self.num_iterations):
             z = [theta, beta]
             if self.use_gradient:
                 res = joint_loss_render(self.renderer, theta, beta, tj, tr, grad=True)
                 z += [res.grad_theta, res.grad_beta]
-            d_theta, d_beta = self.iter_mlps.iterate(const, torch.cat(z, -1))
-            theta = theta + self.step_size * d_theta
-            beta = beta + self.step_size * d_beta * keep
+            if hold_shape:  # the shape MLP's update would be dropped: not evaluated
+                theta = theta + self.step_size * mlps.iterate_a(const, torch.cat(z, -1))
+            else:
+                d_theta, d_beta = mlps.iterate(const, torch.cat(z, -1))
+                theta = theta + self.step_size * d_theta
+                beta = beta + self.step_size * d_beta
         return theta, beta
 
     def frame_core(self, pos, rot, mask, h, c, fixed, mean_beta, mean_beta0, deviation, rate):
@@ -180,9 +195,8 @@ class LeanTwoStage(LeanModel):
         packed, beta0, state = self.initial(x, None if h is None else (h, c))
         theta, xik = packed[:, :POSE_DIM], packed[:, POSE_DIM:]
         dev = deviation + rate * (beta0 - mean_beta0 - deviation)
-        beta = torch.where(fixed, mean_beta + dev, beta0)
-        keep = (~fixed).to(beta.dtype)
-        theta, beta = self._ik_steps(xik, theta, beta, keep)
+        beta = mean_beta + dev if fixed else beta0
+        theta, beta = self._ik_steps(xik, theta, beta, fixed)
         fin = self.renderer.render(theta, beta, pos, rot, mask)
         h, c = state
         return (theta, beta, beta0, dev, fin.positions, fin.rotations, fin.joints, fin.joint_rotations, fin.reference,
@@ -193,7 +207,7 @@ class LeanTwoStage(LeanModel):
         theta, xik = theta[:, :POSE_DIM], theta[:, POSE_DIM:]
         if fixed_beta is not None:
             beta = fixed_beta
-        theta, beta = self._ik_steps(xik, theta, beta, 0.0 if fixed_beta is not None else 1.0)
+        theta, beta = self._ik_steps(xik, theta, beta, fixed_beta is not None)
         final = self.renderer.render(theta, beta, positions, rotations, mask, grad=False)
         return theta, beta, final
 

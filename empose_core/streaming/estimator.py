@@ -44,12 +44,13 @@ use. Per frame (:meth:`StreamingEstimator.step`):
 Frames and units: world = the EM source frame (SMPL y-up axes), metres, radians, seconds;
 quaternions (x, y, z, w).
 
-Speed (one frame at batch 1 is ~1,800 tiny tensor operations around ~54 MB of weight reads for
-lgd_rnn_12): steps 1-3 and 8 run in Python with few operations (one host transfer of the control
+Speed (one frame at batch 1 is ~1,800 tiny tensor operations around ~34 MB of weight reads for
+lgd_rnn_12 with the shape held, ~54 MB in the warm-up): steps 1-3 and 8 run in Python with few operations (one host transfer of the control
 flags per frame); steps 4-7 and 9 are one pure tensor function, :meth:`StreamingEstimator._frame`,
-which ``compile=True`` compiles as a single graph (shape-stable inputs: the frame is mapped to the
-12 S_ORDER sensors first, so any sensor count or rotation format reuses it) with Inductor's C++
-wrapper.
+which ``compile=True`` compiles with Inductor's C++ wrapper as two graphs, one per shape phase
+(warm-up: free shape; then held shape, where the LGD steps evaluate only the pose MLP and read half
+the iteration weights), both traced at construction (shape-stable inputs: the frame is mapped to the
+12 S_ORDER sensors first, so any sensor count or rotation format reuses them).
 """
 from __future__ import annotations
 
@@ -331,7 +332,7 @@ class StreamingEstimator:
         rotation_tol: allowed ``max |R^T R - I|`` for input rotation matrices (det must be > 0).
         dtype: the model's float dtype (float32 default; float64 for checks).
         compile: compile the per-frame core (normalisation, model, world outputs) with ``torch.compile``
-            at construction, one graph, Inductor's C++ wrapper (:attr:`COMPILE_OPTIONS`; needs a C++
+            at construction, one graph per shape phase, Inductor's C++ wrapper (:attr:`COMPILE_OPTIONS`; needs a C++
             compiler; takes minutes on a small CPU, cached on disk by torch afterwards; falls back to
             the Python wrapper, then to eager execution with a warning). About 2x lower per-frame
             latency on a 2-core CPU (docs/benchmarks.md). ``run_offline`` is always eager (batched,

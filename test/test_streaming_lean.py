@@ -250,4 +250,7 @@ def test_bench_stream_reports_the_thread_cpu_time():
     out = bench_stream(est, meas, stamps, frames=12, threads=1, warmup=3)
     assert 0 < out["cpu_p50_ms"] <= out["cpu_p99_ms"]
     assert out["p50_ms"] <= out["p99_ms"] <= out["max_ms"] and out["invalid_frames"] == 0
+    # after a reset, the 2 s shape warm-up at 120 Hz is timed apart from the 12 held-shape frames
+    assert out["frames"] == 12 and out["warmup_frames"] == 240
+    assert 0 < out["warmup_p50_ms"] <= out["warmup_p99_ms"] <= out["warmup_max_ms"]
     assert set(SENSOR_NAMES) >= set(meas.names)

@@ -218,9 +218,16 @@ def _percentiles(ms: np.ndarray) -> dict[str, float]:
             "max_ms": round(float(ms.max()), 4), "mean_ms": round(float(ms.mean()), 4)}
 
 
+#: Shape warm-up of the benchmarked streams (the StreamingEstimator default): its frames are timed
+#: apart, since they run the LGD steps with both MLPs and the held-shape frames with the pose MLP only.
+BENCH_SHAPE_WARMUP_S = 2.0
+
+
 def bench_stream(estimator, meas, stamps, frames: int, threads: int, warmup: int | None = None,
                  compile: bool = False, weights: str = "float32") -> dict[str, float]:
-    """Streaming latency over ``frames`` frames after ``warmup`` (default min(100, frames)) untimed ones."""
+    """Streaming latency of one stream: ``warmup`` (default min(100, frames)) untimed frames, a reset,
+    then the shape warm-up frames of the new segment (``warmup_*`` entries) and ``frames`` frames with
+    the shape held (the steady state: ``p50_ms``, ``p99_ms``, ``max_ms``, ``mean_ms``, CPU times)."""
     from empose_core.streaming import StreamingEstimator
 
     warmup = min(100, frames) if warmup is None else warmup
@@ -228,21 +235,35 @@ def bench_stream(estimator, meas, stamps, frames: int, threads: int, warmup: int
         # every StreamingEstimator compiles the same method, and dynamo allows 8 compilations of one
         # function per process: a suite of several models would hit that limit and run eagerly
         torch.compiler.reset()
-    se = StreamingEstimator(estimator, threads=threads, shape_warmup_s=2.0, compile=compile, weights=weights)
+    se = StreamingEstimator(estimator, threads=threads, shape_warmup_s=BENCH_SHAPE_WARMUP_S, compile=compile,
+                            weights=weights)
     if compile and not se.compiled:
         return {"compiled": False}
     for f in _frame_inputs(meas, stamps, warmup):
         se.step(f)
-    lat, cpu = [], []
-    for f in _frame_inputs(meas, stamps, frames, start=warmup):
+    se.reset()
+    timed = _frame_inputs(meas, stamps, frames + int(math.ceil(BENCH_SHAPE_WARMUP_S * RATE_HZ)) + 1, start=warmup)
+    t_first = timed[0].timestamp
+    lat, cpu, warm = [], [], []
+    for f in timed:
+        in_warmup = f.timestamp - t_first < BENCH_SHAPE_WARMUP_S
+        if not in_warmup and len(lat) == frames:
+            break
         c0 = time.thread_time()
-        lat.append(se.step(f).latency_s)
-        cpu.append(time.thread_time() - c0)
-    out = _percentiles(np.array(lat) * 1e3)
-    cpu_ms = np.array(cpu) * 1e3
+        ms = se.step(f).latency_s * 1e3
+        if in_warmup:
+            warm.append(ms)
+        else:
+            lat.append(ms)
+            cpu.append((time.thread_time() - c0) * 1e3)
+    out = _percentiles(np.array(lat))
+    cpu_ms = np.array(cpu)
     out["cpu_p50_ms"] = round(float(np.percentile(cpu_ms, 50)), 4)
     out["cpu_p99_ms"] = round(float(np.percentile(cpu_ms, 99)), 4)
-    out["frames"] = int(frames)
+    out["frames"] = len(lat)
+    w = _percentiles(np.array(warm))
+    out.update({f"warmup_{k}": v for k, v in w.items()})
+    out["warmup_frames"] = len(warm)
     out["invalid_frames"] = int(se.stats.invalid_total)
     if compile:
         out["compiled"] = True
@@ -399,7 +420,9 @@ def format_table(result: dict[str, Any]) -> str:
     threads = result["threads"]
     lines = [f"Estimator inference, float32 CPU (torch {result['torch']}, {result['cpus']} CPUs, load average "
              f"{result['load_average_before'][0]:.2f} -> {result['load_average_after'][0]:.2f}); "
-             f"streaming over {result['frames']} frames at batch 1, offline over {result['offline_frames']} frames", ""]
+             f"streaming over {result['frames']} frames at batch 1 with the shape held (after the "
+             f"{BENCH_SHAPE_WARMUP_S:g} s shape warm-up of the stream, timed apart), offline over "
+             f"{result['offline_frames']} frames", ""]
     for r in result["rows"]:
         lines.append(f"{r['model']}: {r['kind']}, {r['sensors']} sensors, N={r['lgd_iterations']}, "
                      f"{r['parameters']:,} parameters ({r['weights']}; {r['source']})")
@@ -408,17 +431,20 @@ def format_table(result: dict[str, Any]) -> str:
             o = r["offline"][str(nt)]
             lines.append(f"  {nt} thread{'s' if nt > 1 else ' '}  stream p50 {s['p50_ms']:7.2f} ms  p99 {s['p99_ms']:7.2f} ms  "
                          f"max {s['max_ms']:7.2f} ms   offline {o['fps']:9.1f} frames/s   (thread CPU p50 "
-                         f"{s['cpu_p50_ms']:.2f} / p99 {s['cpu_p99_ms']:.2f} ms)")
+                         f"{s['cpu_p50_ms']:.2f} / p99 {s['cpu_p99_ms']:.2f} ms; shape warm-up p50 "
+                         f"{s['warmup_p50_ms']:.2f} / p99 {s['warmup_p99_ms']:.2f} ms)")
         for nt, comp in (r.get("stream_compiled") or {}).items():
             lines.append(f"  {nt} thread{'s' if int(nt) > 1 else ' '}  compiled p50 {comp['p50_ms']:5.2f} ms  p99 "
                          f"{comp['p99_ms']:7.2f} ms  max {comp['max_ms']:7.2f} ms   (torch.compile "
                          f"{comp['compile_seconds']:.0f} s; thread CPU p50 {comp['cpu_p50_ms']:.2f} / p99 "
-                         f"{comp['cpu_p99_ms']:.2f} ms)" if comp.get("compiled")
+                         f"{comp['cpu_p99_ms']:.2f} ms; shape warm-up p50 {comp['warmup_p50_ms']:.2f} / p99 "
+                         f"{comp['warmup_p99_ms']:.2f} ms)" if comp.get("compiled")
                          else "  compiled: torch.compile failed (see the log)")
         for key, what in (("stream_int8", "int8 weights"), ("stream_compiled_int8", "compiled, int8")):
             for nt, s8 in (r.get(key) or {}).items():
                 lines.append(f"  {nt} thread{'s' if int(nt) > 1 else ' '}  {what}: p50 {s8['p50_ms']:5.2f} ms  p99 "
-                             f"{s8['p99_ms']:7.2f} ms  max {s8['max_ms']:7.2f} ms" if s8.get("compiled", True)
+                             f"{s8['p99_ms']:7.2f} ms  max {s8['max_ms']:7.2f} ms  (shape warm-up p50 "
+                             f"{s8['warmup_p50_ms']:.2f} / p99 {s8['warmup_p99_ms']:.2f} ms)" if s8.get("compiled", True)
                              else f"  {what}: torch.compile failed (see the log)")
         if r.get("int8_joint_diff_mm"):
             d = r["int8_joint_diff_mm"]

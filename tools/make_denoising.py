@@ -54,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     seconds = time.perf_counter() - t0
     doc, fig = Path(args.doc), Path(args.figure)
     info = denoising_figure(res, data, fig)
+    breakdown = missing_breakdown(res, data)
     rows = {f"{k} [{s}]": r.table(s) for s in SPLITS for k, r in res.items()}
     shown = "test_set_dropouts" if simulated_default else data.as_posix()
     cmd = (f"empose eval --data {shown} --protocol deploy "
@@ -68,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
              "normalisation); `avail` = frames with all 12 sensors, `miss` = frames with at least one missing. "
              f"Command: `{cmd}` ({seconds:.0f} s here).", "",
              comparison_table(rows, digits=1), "",
+             "MPJPE [mm] by which sensors are missing (every evaluated frame in exactly one row; the back "
+             "sensor is the deploy normalisation's reference, held from the last frame that had it):", "",
+             *breakdown, "",
              f"![denoising comparison]({rel})", "",
              f"Fig. 12-style frame: `{info['sequence']}` frame {info['frame']}, missing "
              f"{', '.join(info['missing'])}; chosen as the missing-sensor frame where {labels[0]} is worst "
@@ -85,6 +89,44 @@ def main(argv: list[str] | None = None) -> int:
         print(k, {s: round(float(r.pooled(s).mpjpe_mm.mean()), 1) if r.pooled(s).mpjpe_mm.size else None
                   for s in SPLITS})
     return 0
+
+
+def missing_breakdown(res, data: Path) -> list[str]:
+    """Markdown table: mean MPJPE of every model over the frames grouped by their missing sensors
+    (none / the back sensor, alone or with others / 1 / 2 / 3+ other sensors)."""
+    import numpy as np
+
+    from empose_core.evaluate.protocol import load_sequences
+    from empose_core.sensors.sets import SENSOR_SET_12
+
+    masks = {s.id: s.sensor_masks.numpy().astype(bool) for s in load_sequences(data)}
+    back = SENSOR_SET_12.names.index("back")
+    groups = ["none", "back (+ any)", "1 other", "2 other", "3+ other"]
+
+    def group(valid_row: np.ndarray) -> str:
+        miss = ~valid_row
+        if not miss.any():
+            return groups[0]
+        if miss[back]:
+            return groups[1]
+        return groups[min(int(miss.sum()), 3) + 1]
+
+    sums = {lab: {g: [0.0, 0] for g in groups} for lab in res}
+    for lab, ev in res.items():
+        for seq in ev.sequences:
+            frames, err = seq.mpjpe_over_time("all")
+            for f, e in zip(frames, err):
+                g = sums[lab][group(masks[seq.id][f])]
+                g[0] += float(e)
+                g[1] += 1
+    labs = list(res)
+    first = sums[labs[0]]
+    out = ["| missing | frames | " + " | ".join(labs) + " |", "|---|---|" + "---|" * len(labs)]
+    for g in groups:
+        if first[g][1]:
+            out.append(f"| {g} | {first[g][1]} | " + " | ".join(f"{sums[lab][g][0] / max(sums[lab][g][1], 1):.1f}"
+                                                            for lab in labs) + " |")
+    return out
 
 
 if __name__ == "__main__":

@@ -372,3 +372,39 @@ def test_denoising_figure_draws_a_frame_with_a_missing_sensor(tmp_path):
     assert (info["sequence"], info["frame"]) == (seq, frame)
     with pytest.raises(InputError, match="at least two"):
         pick_frame({"a": res["LGD RNN"]})
+
+
+def test_ik_training_on_the_mapper_outputs(tmp_path):
+    """data.ik_mapper: the IK's inputs are a frozen joint mapper's outputs on the batch's sensors; a
+    checkpoint of another kind is refused by name; train.init_from starts from given weights."""
+    from empose_core.cli.main import main
+    from empose_core.models import load_checkpoint
+    from empose_core.train.trainer import load_experiment_config, with_mapper_inputs
+
+    torch.manual_seed(0)
+    mapper = build_estimator(ModelConfig(**MAPPER)).eval()
+    save_checkpoint(tmp_path / "m", mapper)
+    save_checkpoint(tmp_path / "i", build_estimator(ModelConfig(**IK)).eval())
+    batch = _windows({"ik_inputs": True}, window=6)  # the joint_mapper noise profile: dropouts too
+    got = with_mapper_inputs(mapper, batch)
+    want = mapper(batch)
+    torch.testing.assert_close(got["ik_joints"], want["joints"])
+    torch.testing.assert_close(got["ik_rotations"], want["joint_rotations"])
+    assert not torch.equal(got["ik_joints"], batch["ik_joints"])  # not the noisy ground truth any more
+
+    over = ["--set", "train.progress=false", "--set", "train.steps=1", "--set", "data.noise=realistic_dropouts"]
+    assert main(["train", "--config", "two_stage_12_ik_smoke", "--out", str(tmp_path / "bad"), *over,
+                 "--set", f"data.ik_mapper={tmp_path / 'i'}"]) == 2  # an lgd_ik checkpoint is no mapper
+    # a smoke IK run, then a run initialised from it with a negligible step: the same weights
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["train", "--config", "two_stage_12_ik_smoke", "--out", str(a), *over,
+                 "--set", f"data.ik_mapper={tmp_path / 'm'}"]) == 0
+    assert main(["train", "--config", "two_stage_12_ik_smoke", "--out", str(b), *over, "--set", "train.lr=1e-12",
+                 "--set", f"train.init_from={a}"]) == 0
+    wa = dict(load_checkpoint(a / "checkpoints" / "best")[0].net.named_parameters())
+    wb = dict(load_checkpoint(b / "checkpoints" / "last")[0].net.named_parameters())
+    assert wa.keys() == wb.keys() and all(torch.allclose(wa[k], wb[k], atol=1e-6) for k in wa)
+    # (without init_from, b would be the seed's initial weights: an Adam step of a moves them by ~5e-4)
+    assert main(["train", "--config", "lgd_rnn_6_smoke", "--out", str(tmp_path / "c"), *over,
+                 "--set", f"train.init_from={a}"]) == 2  # another architecture: a clear error
+    assert load_experiment_config("two_stage_12_ik").data.ik_mapper == ""

@@ -72,6 +72,7 @@ class DataConfig:
     ik_inputs: bool = False
     ik_noise_m: float = 0.02           # joint position noise (std per coordinate, m)
     ik_noise_rad: float = 0.1          # joint orientation noise (std of the axis-angle perturbation, rad)
+    ik_mapper: str = ""                # a joint_mapper checkpoint: IK inputs = its outputs on the noisy sensors
 
     def __post_init__(self) -> None:
         if self.normalisation not in NORMALISATIONS:

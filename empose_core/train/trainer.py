@@ -86,6 +86,7 @@ class TrainConfig:
     sync_batchnorm: bool = False    # DDP on CUDA: BatchNorm statistics over the global batch
     best_metric: str = "loss"       # validation value that selects checkpoints/best: loss | mpjpe_mm
     save_dtype: str = "float32"     # float32 | float16 (checkpoints/best only; last stays float32)
+    init_from: str = ""             # a checkpoint of the same architecture to start from (fine-tuning; a new run)
 
     def __post_init__(self) -> None:
         if self.steps < 0 or self.epochs < 0 or self.steps_per_epoch < 0:
@@ -238,6 +239,34 @@ def weights_digest(module: torch.nn.Module) -> str:
 
 def data_seed(train_seed: int, data_seed_: int) -> int:
     return int(np.random.SeedSequence([int(train_seed), int(data_seed_)]).generate_state(1)[0] % (2 ** 31))
+
+
+def ik_mapper(cfg: "ExperimentConfig", device: torch.device) -> Estimator | None:
+    """The frozen joint mapper of ``data.ik_mapper`` (IK training on its outputs), or None."""
+    path = cfg.data.ik_mapper
+    if not path:
+        return None
+    if cfg.model.kind != "lgd_ik":
+        raise InputError(f"data.ik_mapper is for an lgd_ik model (the two-stage IK), not {cfg.model.kind}")
+    mapper, _ = load_checkpoint(path, device=device)
+    if mapper.cfg.kind != "joint_mapper":
+        raise InputError(f"data.ik_mapper: {path} is a {mapper.cfg.kind} checkpoint, not a joint_mapper")
+    if mapper.cfg.normalisation != cfg.data.normalisation or mapper.cfg.sensors != cfg.model.sensors:
+        raise InputError(f"data.ik_mapper: {path} uses {mapper.cfg.normalisation} normalisation and "
+                         f"{mapper.cfg.sensors} sensors; the IK run {cfg.data.normalisation} and {cfg.model.sensors}")
+    mapper.eval()
+    for p in mapper.parameters():
+        p.requires_grad_(False)
+    return mapper
+
+
+def with_mapper_inputs(mapper: Estimator, batch: dict[str, Any]) -> dict[str, Any]:
+    """``batch`` with ``ik_joints`` / ``ik_rotations`` replaced by the joint mapper's outputs on its
+    (noisy) sensors: the IK then trains on the errors it will see behind the mapper. Each window starts
+    the mapper's LSTM from zero state."""
+    with torch.no_grad():
+        out = mapper(batch)
+    return {**batch, "ik_joints": out["joints"].detach(), "ik_rotations": out["joint_rotations"].detach()}
 
 
 def _to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
@@ -422,6 +451,18 @@ def _train(cfg: ExperimentConfig, out_dir: Path, resume, log, ctx: DistContext) 
     steps, steps_per_epoch = total_steps(cfg, clips, global_batch)
     seed_everything(t.seed)
     estimator = build_estimator(cfg.model, device=device)
+    if t.init_from and resume is None:
+        init = t.init_from
+        if Path(init, "checkpoints", "best").is_dir():  # a run directory: its best checkpoint
+            init = str(Path(init, "checkpoints", "best"))
+        loaded, info = load_checkpoint(init, device=device)
+        check_architecture(Path(info.get("path", init)) / "model.safetensors", loaded.state_dict(),
+                           estimator.state_dict(), f"train.init_from: the model config, kind {cfg.model.kind}, "
+                           f"{cfg.model.sensors} sensors")
+        estimator.load_state_dict(loaded.state_dict())
+        del loaded
+        say(f"empose train: weights initialised from {init}")
+    mapper = ik_mapper(cfg, device)
     estimator.train()
     optimizer = torch.optim.Adam(estimator.net.parameters(), lr=t.lr, betas=tuple(t.adam_betas),
                                  weight_decay=t.weight_decay)
@@ -467,6 +508,8 @@ def _train(cfg: ExperimentConfig, out_dir: Path, resume, log, ctx: DistContext) 
         vcfg, vclips = vd
         synth = WindowSynthesizer(vcfg, seed=vcfg.seed, clips=vclips)
         val_batches = [synth.batch() for _ in range(cfg.val.batches)]
+        if mapper is not None:
+            val_batches = [with_mapper_inputs(mapper, b) for b in val_batches]
 
     csv_log = tb = None
     if ctx.is_main:
@@ -520,6 +563,8 @@ def _train(cfg: ExperimentConfig, out_dir: Path, resume, log, ctx: DistContext) 
             batch = next(it)
             s = batch.pop("stream")
             batch = _to_device(batch, device)
+            if mapper is not None:
+                batch = with_mapper_inputs(mapper, batch)
             optimizer.zero_grad(set_to_none=True)
             out = estimator(batch)
             losses = estimator_loss(estimator, out, batch, cfg.loss)

@@ -131,7 +131,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "experiment configs (untrained: timing only) (default: lgd_rnn_6,lgd_rnn_12,two_stage_12, "
                         "each the shipped checkpoint of that name if there is one, plus any other shipped checkpoint)")
     p.add_argument("--frames", type=_positive_int, default=2000, metavar="N",
-                   help="models suite: streamed frames per latency number (default: 2000)")
+                   help="models suite: streamed frames per latency number, with the shape held (after "
+                        "the 2 s shape warm-up of a reset stream, timed apart) (default: 2000)")
     p.add_argument("--offline-frames", type=_positive_int, default=10000, metavar="N",
                    help="models suite: length of the offline recording (default: 10000)")
     p.add_argument("--reference-frames", type=_positive_int, default=2560, metavar="N",

@@ -584,6 +584,31 @@ class FusedMLPPair:
         return torch.addmm(self.b_a, h, self.w_a)
 
 
+def lgd_steps(mlps: FusedMLPPair | None, x: torch.Tensor, theta: torch.Tensor, beta: torch.Tensor,
+              num_iterations: int, step_size: float, grad, hold_shape: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """``num_iterations`` learned-gradient-descent steps of the iteration MLPs ``mlps`` from
+    ``theta (B, 66)``, ``beta (B, 10)`` for the constant inputs ``x (B, const_dim)``.
+
+    ``grad(theta, beta) -> (g_theta, g_beta)``: the loss gradient the MLPs see (None: a model without
+    gradient inputs). ``hold_shape``: beta stays as given and only the pose MLP is evaluated (its
+    shape update would be dropped).
+    """
+    if not num_iterations:
+        return theta, beta
+    const = mlps.constant_a(x) if hold_shape else mlps.constant(x)
+    for _ in range(num_iterations):
+        z = [theta, beta]
+        if grad is not None:
+            z += list(grad(theta, beta))
+        if hold_shape:
+            theta = theta + step_size * mlps.iterate_a(const, torch.cat(z, -1))
+        else:
+            d_theta, d_beta = mlps.iterate(const, torch.cat(z, -1))
+            theta = theta + step_size * d_theta
+            beta = beta + step_size * d_beta
+    return theta, beta
+
+
 def _iteration_const_dim(pose_mlp: nn.Module, shape_mlp: nn.Module, use_gradient: bool) -> int:
     """Width of the constant part ``x`` of an LGD iteration MLP's input ``[x, theta, beta(, grads)]``."""
     lin = [[m for m in mlp.net if isinstance(m, nn.Linear)] for mlp in (pose_mlp, shape_mlp)]
@@ -762,22 +787,15 @@ class LeanModel:
     def _steps(self, x: torch.Tensor, positions: torch.Tensor, rotations: torch.Tensor, mask: torch.Tensor,
                theta: torch.Tensor, beta: torch.Tensor, hold_shape: bool) -> tuple[torch.Tensor, torch.Tensor]:
         """The N LGD steps from (theta, beta); ``hold_shape``: keep beta (only the pose MLP is evaluated)."""
-        if not self.num_iterations:
+        if not self.num_iterations:  # the baselines
             return theta, beta
-        r, mlps = self.renderer, self.iter_mlps
-        const = mlps.constant_a(x) if hold_shape else mlps.constant(x)
-        for _ in range(self.num_iterations):
-            z = [theta, beta]
-            if self.use_gradient:
-                res = r.render(theta, beta, positions, rotations, mask, grad=True)
-                z += [res.grad_theta, res.grad_beta]
-            if hold_shape:
-                theta = theta + self.step_size * mlps.iterate_a(const, torch.cat(z, -1))
-            else:
-                d_theta, d_beta = mlps.iterate(const, torch.cat(z, -1))
-                theta = theta + self.step_size * d_theta
-                beta = beta + self.step_size * d_beta
-        return theta, beta
+
+        def grad(th, be):
+            res = self.renderer.render(th, be, positions, rotations, mask, grad=True)
+            return res.grad_theta, res.grad_beta
+
+        return lgd_steps(self.iter_mlps, x, theta, beta, self.num_iterations, self.step_size,
+                         grad if self.use_gradient else None, hold_shape)
 
     def refine(self, x: torch.Tensor, positions: torch.Tensor, rotations: torch.Tensor, mask: torch.Tensor,
                theta: torch.Tensor, beta: torch.Tensor, fixed_beta: torch.Tensor | None = None

@@ -23,7 +23,7 @@ import torch
 from empose_core.errors import InputError
 from empose_core.models.lgd import POSE_DIM, analytic_pose, solve_shape
 from empose_core.models.two_stage import NUM_JOINTS, joint_inputs_features
-from empose_core.streaming.fast import (_LOSS_EPS, FusedMLPPair, LeanLSTM, LeanModel, LeanRenderer,
+from empose_core.streaming.fast import (_LOSS_EPS, FusedMLPPair, LeanLSTM, LeanModel, LeanRenderer, lgd_steps,
                                         _axis_angle_backward, _chain_backward, _iteration_const_dim, _mix, _mtv3,
                                         _rodrigues, _small_mm)
 from empose_core.streaming.int8 import addmm, check_weight_format, maybe_int8
@@ -172,22 +172,13 @@ class LeanTwoStage(LeanModel):
         b = xik.shape[0]
         tj = xik[:, :NUM_JOINTS * 3].reshape(b, NUM_JOINTS, 3)
         tr = xik[:, NUM_JOINTS * 3:].reshape(b, NUM_JOINTS, 3, 3)
-        if not self.num_iterations:
-            return theta, beta
-        mlps = self.iter_mlps
-        const = mlps.constant_a(xik) if hold_shape else mlps.constant(xik)
-        for _ in range(self.num_iterations):
-            z = [theta, beta]
-            if self.use_gradient:
-                res = joint_loss_render(self.renderer, theta, beta, tj, tr, grad=True)
-                z += [res.grad_theta, res.grad_beta]
-            if hold_shape:  # the shape MLP's update would be dropped: not evaluated
-                theta = theta + self.step_size * mlps.iterate_a(const, torch.cat(z, -1))
-            else:
-                d_theta, d_beta = mlps.iterate(const, torch.cat(z, -1))
-                theta = theta + self.step_size * d_theta
-                beta = beta + self.step_size * d_beta
-        return theta, beta
+
+        def grad(th, be):
+            res = joint_loss_render(self.renderer, th, be, tj, tr, grad=True)
+            return res.grad_theta, res.grad_beta
+
+        return lgd_steps(self.iter_mlps, xik, theta, beta, self.num_iterations, self.step_size,
+                         grad if self.use_gradient else None, hold_shape)
 
     def frame_core(self, pos, rot, mask, h, c, fixed, mean_beta, mean_beta0, deviation, rate):
         """:meth:`LeanModel.frame_core` for the two-stage model (same arguments and outputs)."""

@@ -132,7 +132,7 @@ def test_analytic_pose_reproduces_the_joint_orientations_and_starts_the_ik():
         ModelConfig(kind="lgd_rnn", sensors="12", analytic_init=True)
 
 
-def test_shape_basis_is_exact_and_least_squares_recovers_the_shape():
+def test_bone_basis_is_exact_and_least_squares_recovers_the_shape():
     from empose_core.models.lgd import shape_from_joints
 
     est = tiny_two_stage(dtype=torch.float64, analytic_init=True)
@@ -140,11 +140,8 @@ def test_shape_basis_is_exact_and_least_squares_recovers_the_shape():
     torch.manual_seed(3)
     theta = 0.5 * torch.randn(2, 8, 66, dtype=torch.float64)
     beta = torch.randn(2, 10, dtype=torch.float64)
-    x0, dirs = render.shape_basis(theta.reshape(16, 66))
     joints = render(theta.reshape(16, 66), beta.repeat_interleave(8, 0))[0]
-    # the joints are affine in beta: x0 + dirs beta is exact
-    torch.testing.assert_close(x0 + (dirs @ beta.repeat_interleave(8, 0)[..., None])[..., 0], joints.reshape(16, 66))
-    # the bones, turned into their parents' rest frames, are the rest bones of beta: exact too
+    # the bones, turned into their parents' rest frames, are the rest bones of beta: exact
     bx0, bdirs, btarget = render.bone_basis(theta.reshape(16, 66), joints)
     torch.testing.assert_close(bx0 + (bdirs @ beta.repeat_interleave(8, 0)[..., None])[..., 0], btarget)
     got = shape_from_joints(theta, joints.reshape(2, 8, 22, 3), render)

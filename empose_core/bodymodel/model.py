@@ -157,22 +157,6 @@ class BodyModel(nn.Module):
         """Like :meth:`forward` without the mesh (``vertices`` is None); much cheaper."""
         return self._evaluate(pose, betas, trans, None, None, None, None)
 
-    def joint_shape_basis(self, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Posed joints at beta = 0, ``(B, J, 3)`` m, and their derivative with respect to beta,
-        ``(B, J, 3, K)`` m per unit (no translation). For a fixed pose the joints are linear in the rest
-        joints, so the derivative is the forward kinematics of the joint shape directions: exact, and
-        without the cancellation of differencing two renders. ``pose``: as :meth:`forward`."""
-        rot = self._pose_rotations(pose)
-        bsz, j_in = rot.shape[:2]
-        nj, k = self.num_joints, self.num_betas
-        if j_in < nj:
-            rot = torch.cat([rot, torch.eye(3, dtype=rot.dtype, device=rot.device).expand(bsz, nj - j_in, 3, 3)], 1)
-        rest = torch.cat([self.joint_template.reshape(1, nj, 3), self.joint_shapedirs.reshape(k, nj, 3)])
-        _, x = forward_kinematics(rot[:, None].expand(bsz, k + 1, nj, 3, 3).reshape(-1, nj, 3, 3),
-                                  rest[None].expand(bsz, k + 1, nj, 3).reshape(-1, nj, 3), self.parents, self._levels)
-        x = x.view(bsz, k + 1, nj, 3)
-        return x[:, 0], x[:, 1:].permute(0, 2, 3, 1)
-
     def rest_joints(self, betas: torch.Tensor | None = None) -> torch.Tensor:
         """Rest joint positions of a shape: ``(B, J, 3)`` metres (``(1, J, 3)`` for None = mean shape)."""
         b = self._check_betas(betas, None)

@@ -92,6 +92,22 @@ def ik_lgd_config(hidden: int = 512, num_blocks: int = 2, num_iterations: int = 
                      average_shape=average_shape, use_gradient=use_gradient, analytic_init=analytic_init)
 
 
+def rest_bone_basis(joint_template: torch.Tensor, joint_shapedirs: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The rest bones ``J_j - J_parent(j)`` (j = 1..21) of the 22 body joints, affine in beta: the parent
+    of each ``(21,)`` (long), the bones at beta = 0 ``(63,)`` m and their derivative ``(63, K)`` m per
+    unit. ``joint_template``: ``(J, 3)`` or ``(J * 3,)``; ``joint_shapedirs``: ``(K, J, 3)`` or ``(K, J * 3)``."""
+    from empose_core.bodymodel.skeleton import SMPL_BODY_PARENTS
+
+    parent = torch.tensor([SMPL_BODY_PARENTS[j] for j in range(1, NUM_JOINTS)], dtype=torch.long,
+                          device=joint_template.device)
+    t0 = joint_template.reshape(-1, 3)[:NUM_JOINTS]
+    sd = joint_shapedirs.reshape(joint_shapedirs.shape[0], -1, 3)[:, :NUM_JOINTS]
+    x0 = (t0[1:] - t0[parent]).reshape(-1)
+    dirs = (sd[:, 1:] - sd[:, parent]).permute(1, 2, 0).reshape(3 * (NUM_JOINTS - 1), -1)
+    return parent, x0, dirs
+
+
 class JointRenderer:
     """``render(theta (B, 66), beta (B, 10)) -> (joints (B, 22, 3), orientations (B, 22, 3, 3), joints)``:
     the IK's renderer (forward kinematics with trans = 0, no mesh), in the :class:`LGDModel`
@@ -101,13 +117,6 @@ class JointRenderer:
         self.body_model = body_model
         self.full_mesh = full_mesh  # the reference way (benchmarks): a full mesh forward for the joints
 
-    def shape_basis(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``theta (B, 66)`` -> the 22 posed joints at beta = 0 ``(B, 66)`` and their derivative with respect
-        to beta ``(B, 66, 10)`` (:meth:`BodyModel.joint_shape_basis`)."""
-        x0, dirs = self.body_model.joint_shape_basis(theta.reshape(-1, NUM_JOINTS, 3))
-        b = theta.shape[0]
-        return x0[:, :NUM_JOINTS].reshape(b, -1), dirs[:, :NUM_JOINTS].reshape(b, NUM_JOINTS * 3, -1)
-
     def bone_basis(self, theta: torch.Tensor, joints: torch.Tensor
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The least-squares terms of the shape from the 21 bones of ``joints (B, 22, 3)`` in pose
@@ -116,21 +125,14 @@ class JointRenderer:
         bones at beta = 0 ``(B, 63)``, their derivative with respect to beta ``(B, 63, 10)`` and the
         joints' bones turned into their parents' rest frames ``G_parent^T (J_j - J_parent)`` ``(B, 63)``
         (metres)."""
-        from empose_core.bodymodel.skeleton import SMPL_BODY_PARENTS
-
         bm = self.body_model
         b = theta.shape[0]
-        child = list(range(1, NUM_JOINTS))
-        parent = [SMPL_BODY_PARENTS[j] for j in child]
+        parent, x0, dirs = rest_bone_basis(bm.joint_template, bm.joint_shapedirs)
         g = bm.forward_joints(theta.reshape(b, NUM_JOINTS, 3),
                               torch.zeros(b, bm.num_betas, dtype=theta.dtype, device=theta.device)).joint_rotations
         j = joints.reshape(b, NUM_JOINTS, 3)
-        target = (g[:, parent].transpose(-1, -2) @ (j[:, child] - j[:, parent])[..., None])[..., 0]
-        t0 = bm.joint_template.reshape(-1, 3)
-        sd = bm.joint_shapedirs.reshape(bm.num_betas, -1, 3)
-        x0 = (t0[child] - t0[parent]).reshape(1, -1).expand(b, -1)
-        dirs = (sd[:, child] - sd[:, parent]).permute(1, 2, 0).reshape(1, 3 * len(child), -1).expand(b, -1, -1)
-        return x0, dirs, target.reshape(b, -1)
+        target = (g[:, parent].transpose(-1, -2) @ (j[:, 1:] - j[:, parent])[..., None])[..., 0]
+        return x0.expand(b, -1), dirs.expand(b, -1, -1), target.reshape(b, -1)
 
     def __call__(self, theta: torch.Tensor, beta: torch.Tensor):
         bm = self.body_model

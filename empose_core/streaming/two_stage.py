@@ -22,7 +22,7 @@ import torch
 
 from empose_core.errors import InputError
 from empose_core.models.lgd import POSE_DIM, analytic_pose, solve_shape
-from empose_core.models.two_stage import NUM_JOINTS, joint_inputs_features
+from empose_core.models.two_stage import NUM_JOINTS, joint_inputs_features, rest_bone_basis
 from empose_core.streaming.fast import (_LOSS_EPS, FusedMLPPair, LeanLSTM, LeanModel, LeanRenderer, lgd_steps,
                                         _axis_angle_backward, _chain_backward, _iteration_const_dim, _mix, _mtv3,
                                         _rodrigues, _small_mm)
@@ -120,16 +120,9 @@ class LeanTwoStage(LeanModel):
                                                                      self.use_gradient), weights=weights)
         self.mapper = net.mapper
         # rest bones (child minus parent, beta = 0) and their shape derivative, for _shape_from_joints
-        from empose_core.bodymodel.skeleton import SMPL_BODY_PARENTS
-
-        parent = [SMPL_BODY_PARENTS[j] for j in range(1, NUM_JOINTS)]
-        r = self.renderer
-        t0 = r.joint_template.reshape(-1, 3)[:NUM_JOINTS]
-        sd = r.joint_shapedirs.reshape(r.joint_shapedirs.shape[0], -1, 3)[:, :NUM_JOINTS]
-        self._bone_parent = torch.tensor(parent, dtype=torch.long, device=self.device)
-        self._bone_x0_rest = t0[None]
-        self._bone_x0 = (t0[1:] - t0[parent]).reshape(1, 1, -1)
-        self._bone_dirs = (sd[:, 1:] - sd[:, parent]).permute(1, 2, 0).reshape(1, 1, 3 * len(parent), -1)
+        self._bone_parent, x0, dirs = rest_bone_basis(self.renderer.joint_template, self.renderer.joint_shapedirs)
+        self._bone_x0, self._bone_dirs = x0.reshape(1, 1, -1), dirs[None, None]
+        self._bone_x0_rest = self.renderer.joint_template.reshape(1, -1, 3)[:, :NUM_JOINTS]
 
     @property
     def recurrent(self) -> bool:

@@ -266,7 +266,7 @@ def with_mapper_inputs(mapper: Estimator, batch: dict[str, Any]) -> dict[str, An
     the mapper's LSTM from zero state."""
     with torch.no_grad():
         out = mapper(batch)
-    return {**batch, "ik_joints": out["joints"].detach(), "ik_rotations": out["joint_rotations"].detach()}
+    return {**batch, "ik_joints": out["joints"], "ik_rotations": out["joint_rotations"]}
 
 
 def _to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
@@ -509,7 +509,7 @@ def _train(cfg: ExperimentConfig, out_dir: Path, resume, log, ctx: DistContext) 
         synth = WindowSynthesizer(vcfg, seed=vcfg.seed, clips=vclips)
         val_batches = [synth.batch() for _ in range(cfg.val.batches)]
         if mapper is not None:
-            val_batches = [with_mapper_inputs(mapper, b) for b in val_batches]
+            val_batches = [with_mapper_inputs(mapper, _to_device(b, device)) for b in val_batches]
 
     csv_log = tb = None
     if ctx.is_main:

@@ -11,6 +11,7 @@ from safetensors.torch import load_file
 from empose_core.cli.main import main
 from empose_core.errors import InputError
 from empose_core.models import load_checkpoint
+from empose_core.models.checkpoint import load_train_state
 from empose_core.train.trainer import (CONFIG_DIR, LOG_COLUMNS, config_names, experiment_from_dict,
                                        load_experiment_config, total_steps, train, training_data, validation_data)
 
@@ -178,6 +179,13 @@ def test_cli_train_end_to_end_then_resume(tmp_path):
     _, info = load_checkpoint(out)  # a run directory resolves to its best checkpoint
     _, info = load_checkpoint(out / "checkpoints" / "last")
     assert info["training"]["step"] == 5
+    # a learning rate given on resume is used (the saved optimizer state must not override it)
+    assert {float(r["lr"]) for r in rows if r["split"] == "train"} == {5e-4}
+    assert main(["train", "--resume", str(out), "--steps", "7", "--set", "train.lr=0.0001",
+                 "--set", "train.progress=false"]) == 0
+    rows = read_log(out / "log.csv")
+    assert [float(r["lr"]) for r in rows if r["split"] == "train"][-2:] == [1e-4, 1e-4]
+    assert load_train_state(out / "checkpoints" / "last")["optimizer"]["param_groups"][0]["lr"] == 1e-4
 
 
 @pytest.mark.parametrize("config,workers", [("lgd_rnn_12_smoke", 0), ("birnn_6_smoke", 2)])

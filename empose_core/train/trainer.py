@@ -487,6 +487,13 @@ def _train(cfg: ExperimentConfig, out_dir: Path, resume, log, ctx: DistContext) 
         except (ValueError, KeyError, RuntimeError) as exc:
             raise ModelFileError(f"{resume_dir / 'train_state.json'}: optimizer state does not fit the model "
                                  f"({exc})") from None
+        # load_state_dict restores the saved param_groups, lr included: the config's train.lr (e.g.
+        # --resume RUN --set train.lr=1e-4) must win, or a lowered rate would be silently ignored.
+        saved_lr = float(optimizer.param_groups[0]["lr"])
+        for group in optimizer.param_groups:
+            group["lr"] = t.lr
+        if saved_lr != t.lr:
+            say(f"empose train: learning rate {saved_lr:g} -> {t.lr:g} (train.lr)")
         step, best = int(st["step"]), st.get("best", best)
         accum = {k: v.to(device) for k, v in st.get("accum", {}).items()}
         n_accum = int(st.get("n_accum", 0))

@@ -348,6 +348,27 @@ def test_eval_runs_a_two_stage_checkpoint(tmp_path):
         evaluate(data, [str(tmp_path / "m")], protocol="deploy")
 
 
+def test_two_stage_with_a_bidirectional_mapper_is_evaluated_on_whole_sequences(tmp_path):
+    from empose_core.cli.main import main
+    from empose_core.evaluate.protocol import evaluate, is_chunked
+
+    torch.manual_seed(0)
+    offline = ModelConfig(kind="two_stage", sensors="12", stages={"mapper": dict(MAPPER, causal=False), "ik": IK})
+    assert offline.is_offline_only and not is_chunked(offline, "deploy")
+    assert not tiny_two_stage().cfg.is_offline_only and is_chunked(tiny_two_stage().cfg, "deploy")
+    assert ModelConfig(**dict(MAPPER, causal=False)).is_offline_only and not ModelConfig(**MAPPER).is_offline_only
+    save_checkpoint(tmp_path / "bi", build_estimator(offline).eval())
+    data = tmp_path / "data"
+    assert main(["simulate", "--out", str(data), "--subjects", "1", "--seed", "3", "--actions", "walking",
+                 "--minutes-per-action", "0.07", "--quiet"]) == 0
+    # whole sequences: the chunk length does not matter (a chunked run would restart the backward
+    # direction at every chunk boundary)
+    a = next(iter(evaluate(data, [str(tmp_path / "bi")], protocol="deploy", chunk=16).values()))
+    b = next(iter(evaluate(data, [str(tmp_path / "bi")], protocol="deploy", chunk=256).values()))
+    np.testing.assert_allclose(a.pooled().mpjpe_mm, b.pooled().mpjpe_mm, atol=1e-4)
+    assert any("bidirectional" in w for w in a.warnings)
+
+
 def test_denoising_figure_draws_a_frame_with_a_missing_sensor(tmp_path):
     from empose_core.cli.main import main
     from empose_core.evaluate.protocol import evaluate

@@ -26,8 +26,8 @@ the real data or ``empose simulate`` output), run a model over every sequence an
       back-sensor origin, heading about +y; applied to the whole sequence at once, which equals the
       frame-by-frame streaming result because it is causal), no ground truth at the input;
     * every model kind runs in ``chunk``-frame chunks with its state carried over, except a
-      bidirectional BiRNN (not causal, cannot run live), which gets the whole sequence (a warning
-      says so);
+      bidirectional model (a BiRNN, or a two-stage model with a BiRNN joint mapper: not causal,
+      cannot run live), which gets the whole sequence (a warning says so);
     * the metrics use each frame's **own predicted shape** (for models with ``average_shape`` that
       is the mean over the frame's chunk, exactly what the model outputs for that frame);
     * the predicted root orientation (in the deploy frame) is compared against the GT root mapped
@@ -49,7 +49,7 @@ Decisions (documented in docs/evaluation.md):
 * A model trained with the other normalisation runs anyway, with a warning.
 * ``batch=True`` (default) runs chunk k of all sequences as one batch (padding the shorter last
   chunks with invalid frames, which the models ignore); the results equal the sequence-by-sequence
-  run (``batch=False``) to float32 rounding (tested). A bidirectional BiRNN always runs one
+  run (``batch=False``) to float32 rounding (tested). A bidirectional model always runs one
   sequence at a time (padding would leak into its backward direction), and so does any estimator
   kind outside :data:`BATCH_INDEPENDENT_KINDS`.
 * Any object with the :class:`~empose_core.models.estimator.Estimator` interface (``cfg.kind``,
@@ -353,7 +353,7 @@ def prepare_sequence(seq: EmposeSequence, protocol: str, offsets: SubjectOffsets
 
 
 def _bidirectional(cfg) -> bool:
-    return getattr(cfg, "kind", None) == "birnn" and cfg.bidirectional and not cfg.causal
+    return bool(getattr(cfg, "is_offline_only", False))
 
 
 #: Kinds whose outputs for one sequence do not depend on the other sequences of a batch (so
@@ -387,7 +387,7 @@ def is_chunked(cfg, protocol: str) -> bool:
     """Whether a model of config ``cfg`` runs in chunks under ``protocol`` (else whole sequences).
 
     ``paper``: LGD kinds only (the reference; so also not the optimisation baseline, which carries
-    its warm start from frame to frame anyway); ``deploy``: every kind except a bidirectional BiRNN.
+    its warm start from frame to frame anyway); ``deploy``: every kind except a bidirectional one (``ModelConfig.is_offline_only``).
     """
     _check_protocol(protocol)
     if protocol == "paper":
@@ -442,7 +442,7 @@ def predict(estimator, seqs: Sequence[PreparedSequence], chunk: int = DEFAULT_CH
         chunk: chunk length in frames (the reference: 256).
         protocol: decides the chunking (:func:`is_chunked`).
         batch: run chunk k of all sequences as one batch (same results); only for the kinds in
-            :data:`BATCH_INDEPENDENT_KINDS` (not a bidirectional BiRNN), the others always run one
+            :data:`BATCH_INDEPENDENT_KINDS` (not a bidirectional model), the others always run one
             sequence at a time.
         progress: called with each sequence once its predictions are complete.
         frame_stride: N > 1 runs kinds in :data:`STRIDED_KINDS` only on frames ``0, N, 2N, ...`` (a
@@ -708,7 +708,7 @@ def evaluate_model(estimator, sequences: Sequence[EmposeSequence], *, label: str
         _warn(msgs, f"model {label!r} was trained with the {cfg.normalisation!r} normalisation but is evaluated "
                     f"under the {protocol!r} protocol; its inputs are normalised differently from its training")
     if protocol == "deploy" and _bidirectional(cfg):
-        _warn(msgs, f"model {label!r} is a bidirectional BiRNN (not causal): under the 'deploy' protocol it still "
+        _warn(msgs, f"model {label!r} is bidirectional (not causal): under the 'deploy' protocol it still "
                     "sees each whole sequence at once, which a live system cannot do")
     for s in seqs:
         gone = [SENSOR_SET_12.names[i] for i in active if bool(present[i]) and not bool(s.sensor_masks[:, i].any())]

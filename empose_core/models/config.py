@@ -135,6 +135,15 @@ class ModelConfig:
         return from_dict(ModelConfig, dict(self.stages["ik"]), prefix="model.stages.ik.")
 
     @property
+    def is_offline_only(self) -> bool:
+        """True when the model needs future frames (a bidirectional LSTM: a ``birnn`` or
+        ``joint_mapper`` with ``bidirectional`` and not ``causal``, or a ``two_stage`` model whose
+        mapper is one); such a model sees whole sequences and cannot stream."""
+        if self.kind == "two_stage":
+            return self.mapper_config.is_offline_only
+        return self.kind in ("birnn", "joint_mapper") and self.bidirectional and not self.causal
+
+    @property
     def num_sensors(self) -> int:
         return int(self.sensors)
 

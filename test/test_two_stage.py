@@ -209,6 +209,37 @@ def test_combine_round_trip_and_wrong_kinds(tmp_path):
         ModelConfig(kind="two_stage")
 
 
+def test_bidirectional_mapper_runs_long_inputs_in_windows_of_its_training_length(tmp_path):
+    torch.manual_seed(0)
+    mapper = build_estimator(ModelConfig(**dict(MAPPER, causal=False, mapper_window=16))).eval()
+    net, w = mapper.net, 16
+    x = torch.randn(2, 50, net.cfg.input_dim)
+
+    def plain(xs):
+        return net.heads(net.rnn(xs)[0])[0]
+
+    with torch.no_grad():
+        out = net(x)["joints"]
+        torch.testing.assert_close(net(x[:, :w])["joints"], plain(x[:, :w]))  # short input: one pass
+        starts = [0, 8, 16, 24, 32, 34]  # hop w/2, the last window ends at the last frame
+        for f in range(50):
+            s = min(starts, key=lambda s: abs(f + 0.5 - (s + w / 2)))
+            torch.testing.assert_close(out[:, f], plain(x[:, s:s + w])[:, f - s], msg=f"frame {f}")
+        assert not torch.allclose(out, plain(x), atol=1e-4)  # not the whole-sequence pass
+    # combine gives a BiRNN mapper the window it was trained on; a causal mapper has none
+    ik = build_estimator(ModelConfig(**IK)).eval()
+    save_checkpoint(tmp_path / "i", ik)
+    bi = build_estimator(ModelConfig(**dict(MAPPER, causal=False))).eval()
+    save_checkpoint(tmp_path / "bi", bi, data={"window": 24})
+    save_checkpoint(tmp_path / "uni", build_estimator(ModelConfig(**MAPPER)).eval(), data={"window": 24})
+    est, _ = combine_two_stage(tmp_path / "bi", tmp_path / "i")
+    assert est.cfg.mapper_config.mapper_window == 24 and est.net.mapper.cfg.window == 24
+    est, _ = combine_two_stage(tmp_path / "uni", tmp_path / "i")
+    assert est.cfg.mapper_config.mapper_window == 0
+    with pytest.raises(InputError, match="mapper_window"):
+        ModelConfig(**dict(MAPPER, mapper_window=-1))
+
+
 def test_combine_cli(tmp_path, capsys):
     from empose_core.cli.main import main
 

@@ -23,7 +23,9 @@ Fields whose meaning depends on the kind:
 * ``input_dropout``: dropout on the inputs of an LSTM (``lgd_rnn``, ``birnn``).
 * ``mlp_dropout``: dropout inside the LGD MLPs; ``shape_dropout`` inside the baselines' shape head.
 * ``joint_mapper`` uses ``hidden`` (LSTM size per direction), ``num_layers``, ``bidirectional``,
-  ``causal`` (unidirectional, for live use; wins over ``bidirectional``) and ``input_dropout``;
+  ``causal`` (unidirectional, for live use; wins over ``bidirectional``), ``input_dropout`` and
+  ``mapper_window`` (a bidirectional mapper's inference window; ``empose model combine`` sets it to
+  the mapper run's ``data.window``);
   ``lgd_ik`` uses the LGD fields ``hidden``, ``num_blocks``, ``num_iterations``, ``step_size``,
   ``mlp_dropout``, ``batch_norm``, ``average_shape``, ``use_gradient``, ``analytic_init`` (its inputs are always all
   22 joints with position and orientation; ``use_*`` and ``sensors`` only matter for rendering the
@@ -83,6 +85,7 @@ class ModelConfig:
     num_layers: int = 2
     bidirectional: bool = True
     causal: bool = False
+    mapper_window: int = 0             # joint_mapper, bidirectional: inference in windows of N frames (0: whole)
     shape_hidden: int = 256
     shape_dropout: float = 0.0
     # two_stage: the configs of the two stages ({"mapper": {...}, "ik": {...}}, ModelConfig fields)
@@ -105,7 +108,7 @@ class ModelConfig:
         for key in ("rnn_hidden", "rnn_layers", "hidden", "num_layers", "shape_hidden"):
             if getattr(self, key) < 1:
                 raise InputError(f"model.{key} must be positive, got {getattr(self, key)}")
-        for key in ("num_blocks", "num_iterations"):
+        for key in ("num_blocks", "num_iterations", "mapper_window"):
             if getattr(self, key) < 0:
                 raise InputError(f"model.{key} must be >= 0, got {getattr(self, key)}")
         for key in ("input_dropout", "mlp_dropout", "shape_dropout"):
@@ -188,7 +191,7 @@ def mapper_config(cfg: ModelConfig):
     return JointMapperConfig(num_sensors=cfg.num_sensors, use_positions=cfg.use_positions,
                              use_orientations=cfg.use_orientations, use_mask=cfg.use_mask, hidden=cfg.hidden,
                              num_layers=cfg.num_layers, bidirectional=cfg.bidirectional and not cfg.causal,
-                             input_dropout=cfg.input_dropout)
+                             input_dropout=cfg.input_dropout, window=cfg.mapper_window)
 
 
 def ik_config(cfg: ModelConfig):

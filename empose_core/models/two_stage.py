@@ -42,6 +42,7 @@ class JointMapperConfig:
     num_layers: int = 2
     bidirectional: bool = False     # True: the offline BiRNN of the supplement
     input_dropout: float = 0.0
+    window: int = 0                 # bidirectional: run in overlapping windows of this many frames (0: whole)
 
     @property
     def input_dim(self) -> int:
@@ -74,9 +75,35 @@ class JointMapper(nn.Module):
         return j, r
 
     def forward(self, x: torch.Tensor, state=None, frame_mask=None) -> dict:
-        h, state = self.rnn(self.input_dropout(x), state)
+        if self.cfg.bidirectional and self.cfg.window and x.shape[1] > self.cfg.window:
+            h, state = self._windowed(self.input_dropout(x)), None
+        else:
+            h, state = self.rnn(self.input_dropout(x), state)
         j, r = self.heads(h)
         return {"joints": j, "joint_rotations": r, "state": state}
+
+    def _windowed(self, x: torch.Tensor) -> torch.Tensor:
+        """BiRNN features of a long ``(N, T, D)`` input from windows of ``cfg.window`` frames.
+
+        A BiRNN trained on short windows drifts on sequences much longer than those (measured: the
+        bones it predicts shrink with the sequence length), so long inputs run in windows of the
+        training length with a hop of half a window, each frame taken from the window whose centre
+        is nearest (every frame is at least a quarter window from its window's edges, except at the
+        sequence ends).
+        """
+        t, w = x.shape[1], self.cfg.window
+        starts = list(range(0, t - w + 1, max(w // 2, 1)))
+        if starts[-1] + w < t:
+            starts.append(t - w)
+        centres = torch.tensor([s + w / 2 for s in starts])
+        owner = (torch.arange(t)[:, None] + 0.5 - centres[None]).abs().argmin(1)
+        h = x.new_empty(x.shape[0], t, 2 * self.cfg.hidden)
+        for k, s in enumerate(starts):
+            own = (owner[s:s + w] == k).nonzero()[:, 0]
+            if own.numel():
+                hk, _ = self.rnn(x[:, s:s + w])
+                h[:, s + own] = hk[:, own]
+        return h
 
 
 def ik_lgd_config(hidden: int = 512, num_blocks: int = 2, num_iterations: int = 3, step_size: float = 0.1,
@@ -204,6 +231,9 @@ def combine_two_stage(mapper_ckpt, ik_ckpt, device="cpu"):
         raise InputError(f"the mapper uses {mapper.cfg.normalisation!r} normalisation and the IK "
                          f"{ik.cfg.normalisation!r}; both stages must use the same")
     m_cfg, i_cfg = to_dict(mapper.cfg), to_dict(ik.cfg)
+    if mapper.cfg.is_offline_only and not m_cfg.get("mapper_window"):
+        # a BiRNN mapper runs in windows of the length it was trained on (JointMapper._windowed)
+        m_cfg["mapper_window"] = int((m_info.get("data") or {}).get("window") or 0)
     i_cfg["sensors"] = mapper.cfg.sensors  # the IK's input is always the 22 joints
     cfg = ModelConfig(kind="two_stage", sensors=mapper.cfg.sensors, normalisation=mapper.cfg.normalisation,
                       use_positions=mapper.cfg.use_positions, use_orientations=mapper.cfg.use_orientations,

@@ -387,7 +387,8 @@ def is_chunked(cfg, protocol: str) -> bool:
     """Whether a model of config ``cfg`` runs in chunks under ``protocol`` (else whole sequences).
 
     ``paper``: LGD kinds only (the reference; so also not the optimisation baseline, which carries
-    its warm start from frame to frame anyway); ``deploy``: every kind except a bidirectional one (``ModelConfig.is_offline_only``).
+    its warm start from frame to frame anyway); ``deploy``: every kind except a bidirectional one
+    (``ModelConfig.is_offline_only``).
     """
     _check_protocol(protocol)
     if protocol == "paper":

@@ -692,7 +692,7 @@ class LeanModel:
         if cfg.normalisation != "deploy":
             raise InputError(f"model normalisation {cfg.normalisation!r}: streaming needs a model trained with "
                              "'deploy' normalisation (the 'paper' normalisation uses ground truth)")
-        if cfg.kind == "birnn" and not cfg.causal:
+        if cfg.is_offline_only:
             raise InputError("a bidirectional BiRNN needs future frames; it cannot run live (train it with "
                              "model.causal: true)")
         net = estimator.net

@@ -93,7 +93,7 @@ class LeanTwoStage(LeanModel):
             raise InputError(f"model normalisation {cfg.normalisation!r}: streaming needs a model trained with "
                              "'deploy' normalisation (the 'paper' normalisation uses ground truth)")
         net = estimator.net
-        if net.mapper.rnn.bidirectional:
+        if cfg.is_offline_only:
             raise InputError("the two-stage model's joint mapper is bidirectional (offline); it cannot run live "
                              "(train the mapper with model.causal: true)")
         ref = next(net.parameters())

@@ -29,6 +29,11 @@ examples:
   empose eval --data test_set --model runs/a --model runs/b --model runs/c --plots plots/   # Table 2/7 style
   empose eval --data test_set --model runs/lgd12 --split miss --csv miss.csv
   empose eval --data test_set --model lbfgs_12 --protocol deploy --frame-stride 20   # optimisation baseline
+  empose eval --data test_set_dropouts --protocol deploy --model lgd_rnn_12 --model lgd_rnn_12+two_stage_12
+
+denoised models: PRIMARY+DENOISER[@W] runs the LGD model PRIMARY with its missing sensors filled in
+from the denoiser's estimate (a two-stage model), at weight W (default 0.5) in its fit; the live
+form is the estimator node's fallback_model (docs/two-stage.md).
 
 optimisation baselines (no checkpoint; per-frame LBFGS with the shipped pose prior, built with the
 normalisation of --protocol):
@@ -53,9 +58,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, metavar="DIR", help="EM-POSE-format folder (*_clean.npz files)")
     p.add_argument("--model", dest="models", action="append", required=True, metavar="NAME|CKPT",
-                   help="a shipped model name, a checkpoint directory, an 'empose train' run directory or an "
-                        f"optimisation baseline ({', '.join(OPTIMISATION_MODELS)}); repeat to compare several "
-                        "models in one table")
+                   help="a shipped model name, a checkpoint directory, an 'empose train' run directory, an "
+                        f"optimisation baseline ({', '.join(OPTIMISATION_MODELS)}) or PRIMARY+DENOISER[@W] (below); "
+                        "repeat to compare several models in one table")
     p.add_argument("--protocol", choices=PROTOCOLS, default="paper", help="evaluation protocol (default paper)")
     p.add_argument("--cross-subject", action="store_true", help="evaluate DIR/hold_out/ instead of DIR")
     p.add_argument("--split", choices=SPLITS, default=None,

@@ -359,7 +359,7 @@ def _bidirectional(cfg) -> bool:
 #: Kinds whose outputs for one sequence do not depend on the other sequences of a batch (so
 #: batching equal chunk positions changes nothing); anything else (e.g. the optimisation baseline,
 #: whose LBFGS shares one line search over a batch) runs one sequence at a time.
-BATCH_INDEPENDENT_KINDS: tuple[str, ...] = ("lgd_rnn", "lgd", "birnn", "resnet", "two_stage")
+BATCH_INDEPENDENT_KINDS: tuple[str, ...] = ("lgd_rnn", "lgd", "birnn", "resnet", "two_stage", "denoised")
 
 
 def _batchable(cfg) -> bool:
@@ -763,9 +763,10 @@ def load_model(name: str | os.PathLike, device: str | torch.device = "cpu", prot
     """``(estimator, info)`` for a ``--model`` argument.
 
     Args:
-        name: a checkpoint directory, an ``empose train`` run directory, a shipped checkpoint name, or
-            a built-in optimisation baseline of :data:`OPTIMISATION_MODELS` (``lbfgs_6``, ``lbfgs_12``;
-            an existing path of that name wins).
+        name: a checkpoint directory, an ``empose train`` run directory, a shipped checkpoint name, a
+            built-in optimisation baseline of :data:`OPTIMISATION_MODELS` (``lbfgs_6``, ``lbfgs_12``;
+            an existing path of that name wins), or ``PRIMARY+DENOISER[@W]``: an LGD model whose missing
+            sensors the denoiser fills in (:mod:`empose_core.models.denoised`).
         device: torch device.
         protocol: the protocol the model will be evaluated under; the optimisation baseline is built
             with that normalisation (``'paper'`` or ``'deploy'``); checkpoints ignore it.
@@ -779,7 +780,16 @@ def load_model(name: str | os.PathLike, device: str | torch.device = "cpu", prot
         InputError: a bad device or protocol.
     """
     from empose_core.models.checkpoint import SHIPPED_MODELS_DIR, load_checkpoint, shipped_checkpoints
+    from empose_core.models.denoised import load_denoised, parse_spec
 
+    spec = None if Path(name).expanduser().exists() else parse_spec(str(name))
+    if spec is not None:
+        primary, denoiser, weight = spec
+        (p_est, p_info), (d_est, d_info) = (load_model(m, device, protocol) for m in (primary, denoiser))
+        est, info = load_denoised(p_est, d_est, weight)
+        info.update(primary=p_info, denoiser=d_info,
+                    path=f"{p_info.get('path')} + denoiser {d_info.get('path')}, fill weight {est.weight:g}")
+        return est, info
     p = Path(name).expanduser()
     builtin = str(name) in OPTIMISATION_MODELS and not p.exists()
     if not builtin and not p.exists() and not (SHIPPED_MODELS_DIR / str(name)).is_dir():

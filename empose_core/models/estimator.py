@@ -210,8 +210,8 @@ class Estimator(nn.Module):
             return p, r, j
 
         if self.cfg.is_lgd:
-            out = net(inp["x"], inp["positions"], inp["rotations"], inp["mask"], render, state=state,
-                      frame_mask=inp["frame_valid"])
+            pos, rot, weight = self._fitted_readings(inp, batch.get("fill"))
+            out = net(inp["x"], pos, rot, weight, render, state=state, frame_mask=inp["frame_valid"])
             history = [self._entry(h, n, t) for h in out["history"]]
             theta, beta, state = out["theta"], out["beta"], out["state"]
         elif self.cfg.kind == "two_stage":
@@ -227,6 +227,27 @@ class Estimator(nn.Module):
             history = [{k: v.detach() for k, v in h.items()} for h in history]
         return {"theta": theta, "beta": beta, "joints": history[-1]["joints"], "pelvis": pv,
                 "history": history, "state": state, "inputs": inp}
+
+    def _fitted_readings(self, inp: dict[str, torch.Tensor], fill: dict[str, Any] | None):
+        """The readings the LGD steps fit: the measurements, plus, with ``fill``, substitutes for the
+        missing sensors of valid frames (``models.denoised``). Returns positions ``(N, T, M, 3)``,
+        rotations ``(N, T, M, 3, 3)`` and the per-sensor weights of the reconstruction loss (the bool
+        mask, or with ``fill`` floats: 1 measured, ``fill['weight']`` substituted, 0 neither).
+
+        ``fill``: ``positions`` ``(N, T, M, 3)`` and ``rotations`` ``(N, T, M, 3, 3)`` in the model's
+        sensor order and normalised frame, ``weight`` a float in [0, 1]. The network's inputs
+        (``inp['x']``) are not changed: its LSTM sees the sensors as missing, as in training."""
+        pos, rot, mask = inp["positions"], inp["rotations"], inp["mask"]
+        if fill is None:
+            return pos, rot, mask
+        fp, fr = fill["positions"], fill["rotations"]
+        if fp.shape != pos.shape or fr.shape != rot.shape:
+            raise InputError(f"batch['fill']: positions {tuple(fp.shape)} / rotations {tuple(fr.shape)} must match the "
+                             f"model's inputs {tuple(pos.shape)} / {tuple(rot.shape)}")
+        sub = ~mask & inp["frame_valid"][..., None]
+        pos = torch.where(sub[..., None], fp.to(pos.dtype), pos)
+        rot = torch.where(sub[..., None, None], fr.to(rot.dtype), rot)
+        return pos, rot, mask.to(pos.dtype) + float(fill["weight"]) * sub.to(pos.dtype)
 
     # -- two-stage denoiser (models.two_stage) -----------------------------------------------------
     def _offsets_rows(self, inp: dict[str, torch.Tensor], n: int, t: int):

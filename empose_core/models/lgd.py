@@ -135,7 +135,7 @@ def reconstruction_loss(pos: torch.Tensor, rot: torch.Tensor, pos_hat: torch.Ten
     """Per-frame sensor reconstruction loss L_r (reference-spec 5.2), summed over valid sensors.
 
     sum_s m_s (||p_s - p^_s||_2 [m] + ||R_s - R^_s||_F). Shapes: pos ``(B, M, 3)``, rot ``(B, M, 3, 3)``,
-    mask ``(B, M)``; returns ``(B,)``. Unlike the reference (which zeroes a frame when any sensor is
+    mask ``(B, M)`` (bool, or float weights); returns ``(B,)``. Unlike the reference (which zeroes a frame when any sensor is
     missing) each missing sensor is dropped individually.
     """
     m = mask.to(pos.dtype)
@@ -198,7 +198,8 @@ class LGDModel(nn.Module):
             x: ``(N, T, D)`` input features (``build_features`` of the measurements below).
             positions: ``(N, T, M, 3)`` normalised measured positions (metres).
             rotations: ``(N, T, M, 3, 3)`` normalised measured rotations.
-            mask: ``(N, T, M)`` bool sensor validity.
+            mask: ``(N, T, M)`` bool sensor validity, or float weights of the sensors in the
+                reconstruction loss (``models.denoised``: substituted readings at a weight below 1).
             render: see the class docstring; called on ``N*T`` rows.
             state: LSTM state carried over from the previous chunk of the same sequences.
             frame_mask: ``(N, T)`` bool, False for padding frames (excluded from shape averaging).

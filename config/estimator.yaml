@@ -11,8 +11,12 @@ empose_estimator:
     model: ''
     # The subject's EM-POSE <subject>_offsets.npz ('' = sensors on the skin).
     calibration: ''
-    # A two-stage denoiser checkpoint (e.g. two_stage_12) that takes over, cross-faded, while one of the model's sensors is missing ('' = off).
+    # A two-stage denoiser checkpoint (e.g. two_stage_12) run alongside the model, used while one of the model's sensors is missing ('' = off).
     fallback_model: ''
+    # How the denoiser is used: 'fill' (its virtual sensors stand in for the missing ones in the model's fit; better on the test set, docs/two-stage.md) or 'replace' (its estimate takes over, cross-faded).
+    fallback_mode: fill
+    # Weight of a filled-in sensor in the model's fit (a measured one has 1; fallback_mode 'fill').
+    fallback_fill_weight: 0.5
     # Sensor order of incoming frames ('12', '6' or names); '' = the names carried by each TrackerArray.
     sensors: ''
     # Torch device of the model ('cpu', 'cuda', 'cuda:1').

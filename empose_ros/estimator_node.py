@@ -167,7 +167,8 @@ def make_estimator(p: EstimatorParams) -> Any:
         from empose_core.streaming.two_stage import TwoStageFallback
 
         # the fade happens once, in the primary stream
-        fallback = TwoStageFallback(p.fallback_model, transition_frames=0, **kw)
+        fallback = TwoStageFallback(p.fallback_model, mode=p.fallback_mode, fill_weight=p.fallback_fill_weight,
+                                    transition_frames=0, **kw)
     return StreamingEstimator(p.model, transition_frames=p.transition_frames, fallback=fallback, **kw)
 
 

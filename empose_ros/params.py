@@ -371,8 +371,13 @@ class EstimatorParams:
     model: str = param("", "Checkpoint: a directory, an 'empose train' run directory, or a shipped "
                        "checkpoint name (required).")
     calibration: str = param("", "The subject's EM-POSE <subject>_offsets.npz ('' = sensors on the skin).")
-    fallback_model: str = param("", "A two-stage denoiser checkpoint (e.g. two_stage_12) that takes over, "
-                                "cross-faded, while one of the model's sensors is missing ('' = off).")
+    fallback_model: str = param("", "A two-stage denoiser checkpoint (e.g. two_stage_12) run alongside the model, "
+                                "used while one of the model's sensors is missing ('' = off).")
+    fallback_mode: str = param("fill", "How the denoiser is used: 'fill' (its virtual sensors stand in for the "
+                               "missing ones in the model's fit; better on the test set, docs/two-stage.md) or "
+                               "'replace' (its estimate takes over, cross-faded).", choices=("fill", "replace"))
+    fallback_fill_weight: float = param(0.5, "Weight of a filled-in sensor in the model's fit (a measured one has "
+                                        "1; fallback_mode 'fill').", min=0.0, max=1.0)
     sensors: str = param("", "Sensor order of incoming frames ('12', '6' or names); '' = the names carried by "
                          "each TrackerArray.")
     device: str = param("cpu", "Torch device of the model ('cpu', 'cuda', 'cuda:1').")

@@ -699,3 +699,20 @@ def test_sensor_to_estimator_with_simulator():
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+def test_fallback_parameters_configure_the_denoiser():
+    from empose_core.streaming.two_stage import TwoStageFallback
+    from empose_ros.estimator_node import make_estimator
+
+    se = make_estimator(P.resolve(P.EstimatorParams, {"model": "lgd_rnn_12", "fallback_model": "two_stage_12",
+                                                      "fallback_fill_weight": 0.3}))
+    assert isinstance(se.fallback, TwoStageFallback) and (se.fallback.mode, se.fallback.fill_weight) == ("fill", 0.3)
+    se = make_estimator(P.resolve(P.EstimatorParams, {"model": "lgd_rnn_12", "fallback_model": "two_stage_12",
+                                                      "fallback_mode": "replace"}))
+    assert se.fallback.mode == "replace"
+    assert make_estimator(P.resolve(P.EstimatorParams, {"model": "lgd_rnn_12"})).fallback is None
+    with pytest.raises(InputError, match="fallback_mode"):
+        P.resolve(P.EstimatorParams, {"fallback_mode": "swap"})
+    with pytest.raises(InputError, match="fallback_fill_weight"):
+        P.resolve(P.EstimatorParams, {"fallback_fill_weight": 1.5})

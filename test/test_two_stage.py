@@ -317,7 +317,7 @@ def test_fallback_takes_over_while_sensors_are_missing_with_a_bounded_hand_over(
     mask = meas.mask.clone()
     mask[20:35, 7] = False
     n = 4
-    fb = TwoStageFallback(two, transition_frames=0)
+    fb = TwoStageFallback(two, mode="replace", transition_frames=0)
     se = StreamingEstimator(primary, fallback=fb, transition_frames=n)
     outs = stream(se, frames_of(meas, mask=mask))
     paths = [o.path for o in outs]
@@ -328,7 +328,7 @@ def test_fallback_takes_over_while_sensors_are_missing_with_a_bounded_hand_over(
     alone = stream(StreamingEstimator(two, transition_frames=0), frames_of(meas, mask=mask))
     assert_outputs_close(outs[25:35], alone[25:35], atol=1e-6)
     # hand-over: the first frame moves 1/n of the way from the last output to the new path (docs/two-stage.md)
-    raw = stream(StreamingEstimator(primary, fallback=TwoStageFallback(two, transition_frames=0),
+    raw = stream(StreamingEstimator(primary, fallback=TwoStageFallback(two, mode="replace", transition_frames=0),
                                     transition_frames=0), frames_of(meas, mask=mask))
     # (per joint: slerp of the local rotations, so the angle moved is 1/n of the angular gap; the
     # translation and the shape move 1/n of their gaps)
@@ -341,9 +341,45 @@ def test_fallback_takes_over_while_sensors_are_missing_with_a_bounded_hand_over(
     assert float((outs[20].trans - outs[19].trans).norm()) == pytest.approx(gap_t / n, rel=1e-4)
 
 
-def test_random_masks_with_the_fallback_never_give_nan():
+def test_fill_mode_streaming_equals_the_denoised_library_model_per_frame():
+    from empose_core.models.denoised import DenoisedEstimator
+
     primary = tiny_estimator("12", seed=2)
-    se = StreamingEstimator(primary, fallback=TwoStageFallback(tiny_two_stage(seed=4)))
+    two = tiny_two_stage(seed=4)
+    off = random_subject_offsets(4)
+    meas = recording(40, seed=13, offsets=off)
+    mask = meas.mask.clone()
+    mask[10:25, 7] = False
+    mask[15:20, 3] = False
+    mask[30:33, 0] = False  # the back sensor: the reference is held, and its reading filled in
+    kw = dict(calibration=off, shape_warmup_s=math.inf, transition_frames=0)
+    fb = TwoStageFallback(two, fill_weight=0.5, **kw)
+    se = StreamingEstimator(primary, fallback=fb, **kw)
+    outs = stream(se, frames_of(meas, mask=mask))
+    missing = (~mask).any(-1).tolist()
+    assert [o.path for o in outs] == ["filled" if m else "lgd_rnn" for m in missing]
+    assert se.stats.fallback_frames == sum(missing) == 18 and all(o.valid for o in outs)
+    theta, beta, _, _ = library_per_frame(DenoisedEstimator(primary, two, 0.5), meas, mask, off)
+    torch.testing.assert_close(stacked(outs, "pose")[:, 1:].reshape(-1, 63), theta[:, 3:], atol=5e-5, rtol=0)
+    torch.testing.assert_close(stacked(outs, "betas"), beta, atol=5e-5, rtol=2e-6)
+    # the estimate stays the primary's own: the same frames without the fill-in, changed frames with it
+    plain = stream(StreamingEstimator(primary, **kw), frames_of(meas, mask=mask))
+    assert_outputs_close(outs[:10], plain[:10], atol=0)
+    assert not torch.allclose(stacked(outs[10:25], "joints"), stacked(plain[10:25], "joints"), atol=1e-4)
+    # weight 0: no change at all
+    zero = stream(StreamingEstimator(primary, fallback=TwoStageFallback(two, fill_weight=0.0, **kw), **kw),
+                  frames_of(meas, mask=mask))
+    assert_outputs_close(zero, plain, atol=0)
+    with pytest.raises(InputError, match="fallback mode"):
+        TwoStageFallback(two, mode="swap")
+    with pytest.raises(InputError, match="fill_weight"):
+        TwoStageFallback(two, fill_weight=2.0)
+
+
+@pytest.mark.parametrize("mode", ["fill", "replace"])
+def test_random_masks_with_the_fallback_never_give_nan(mode):
+    primary = tiny_estimator("12", seed=2)
+    se = StreamingEstimator(primary, fallback=TwoStageFallback(tiny_two_stage(seed=4), mode=mode))
     meas = recording(50, seed=9)
     rng = np.random.default_rng(1)
     mask = torch.as_tensor(rng.random((50, 12)) > 0.3)

@@ -262,6 +262,8 @@ class _Context:
     shape: _Shape = field(default_factory=_Shape)
     last: dict | None = None          # previous returned output (rows of 1), for holding and cross-fades
     transition_left: int = 0
+    rendered: tuple | None = None     # (positions (M, 3), rotations (M, 3, 3)): the last model frame's final
+    #                                   sensors, normalised (for a fill-in consumer: fill_readings)
 
 
 @dataclass
@@ -419,6 +421,9 @@ class StreamingEstimator:
             # the graph on that aliasing and compile a second graph for the frames after the warm-up
             self._zero_shape = tuple(torch.zeros(1, 10, **f) for _ in range(3))
             self._zero_rate = torch.zeros((), **f)
+            # no fill-in (distinct tensors, as above): readings, their availability, weight 0
+            self._no_fill = (torch.zeros(12, 3, **f), torch.zeros(12, 3, 3, **f),
+                             torch.zeros(12, dtype=torch.bool, device=self.device), torch.zeros((), **f))
             self._zero_state = None
             if self.lean.recurrent:
                 lstm = self.lean.lstm.module if self.lean.lstm is not None else est.net.rnn
@@ -474,8 +479,12 @@ class StreamingEstimator:
                                           torch.zeros(1, 10, dtype=self.dtype, device=self.device))
         dt = min(0.25, 0.5 * self.reset_gap_s) if self.reset_gap_s > 0 else 0.0
         n = 3 if not math.isfinite(self.shape_warmup_s) or dt <= 0 else int(self.shape_warmup_s / dt) + 3
-        for i in range(n):
-            self.step(TrackerInput(i * max(dt, 1e-3), r.positions[0], r.rotations[0], None, self.model_sensors))
+        fallback, self.fallback = self.fallback, None  # the warm-up frames must not reach a stateful fallback
+        try:
+            for i in range(n):
+                self.step(TrackerInput(i * max(dt, 1e-3), r.positions[0], r.rotations[0], None, self.model_sensors))
+        finally:
+            self.fallback = fallback
 
     # -- configuration ------------------------------------------------------------------------------
     def _load_calibration(self, calibration) -> tuple[torch.Tensor | None, torch.Tensor | None]:
@@ -816,7 +825,8 @@ class StreamingEstimator:
             if plan.kind == "invalid":
                 ctx.transition_left = 0
             return self._estimate(held, stamp, False, plan.reason, "none", 0.0)
-        out, mask, finite = self._run_rows(arrays, ctx, plan)
+        fill = self._fill_for(frame)
+        out, mask, finite, filled = self._run_rows(arrays, ctx, plan, fill)
         if not finite:
             # a diverged network (absurd input): never return NaN; the state may be poisoned, so reset
             self.stats.valid -= 1
@@ -829,7 +839,10 @@ class StreamingEstimator:
             self._segment_reset(ctx)
             return self._estimate(held, stamp, False, "model_output: non-finite network output", "none", 0.0)
         path = self.kind
-        if self.fallback is not None and not bool(mask.all()):
+        if filled:
+            self.stats.fallback_frames += 1
+            path = "filled"
+        elif self.fallback is not None and not bool(mask.all()):
             primary = self._estimate(out, stamp, True, "ok", path, 0.0, mask[0].cpu())
             try:
                 alt = self.fallback(frame, primary)
@@ -860,6 +873,41 @@ class StreamingEstimator:
         ctx.last = out
         return self._estimate(out, stamp, True, "ok", path, 0.0, mask[0].cpu())
 
+    def _fill_for(self, frame: TrackerInput):
+        """The fill-in readings of a fill-in fallback for ``frame`` (``fallback.fill_readings``), or None."""
+        get = getattr(self.fallback, "fill_readings", None)
+        if get is None:
+            return None
+        try:
+            fill = get(frame)
+            if fill is not None:
+                p, r, m = (t.to(device=self.device, dtype=d) for t, d in zip(fill[:3], (self.dtype, self.dtype,
+                                                                                       torch.bool)))
+                w = torch.tensor(float(fill[3]), dtype=self.dtype, device=self.device)
+                if p.shape != (12, 3) or r.shape != (12, 3, 3) or m.shape != (12,):
+                    raise ValueError(f"fill readings of shapes {tuple(p.shape)}, {tuple(r.shape)}, {tuple(m.shape)}")
+                if not (bool(torch.isfinite(p).all()) and bool(torch.isfinite(r).all())):
+                    raise ValueError("non-finite fill readings")
+                return p, r, m, w
+        except Exception as exc:  # noqa: BLE001 - a failing hook must not stop the stream
+            self._warn_once("fallback_error", f"fallback estimator failed ({type(exc).__name__}: {exc}); "
+                            "using the model's estimate")
+        return None
+
+    def fill_readings(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+        """The final sensors of the last frame this stream's model ran on, in the normalised frame
+        (positions relative to the rendered back sensor, as the LGD renders them) and S_ORDER:
+        positions ``(12, 3)`` m, rotations ``(12, 3, 3)`` and which of the 12 the model renders ``(12,)``;
+        None before the first model frame of a segment. What a fill-in consumer substitutes for its
+        missing sensors (:class:`~empose_core.streaming.two_stage.TwoStageFallback`)."""
+        if self._ctx.rendered is None:
+            return None
+        rp, rr = self._ctx.rendered
+        p12 = torch.zeros(12, 3, dtype=rp.dtype, device=rp.device).index_copy_(0, self.active, rp)
+        r12 = torch.zeros(12, 3, 3, dtype=rr.dtype, device=rr.device).index_copy_(0, self.active, rr)
+        m12 = torch.zeros(12, dtype=torch.bool, device=rp.device).index_fill_(0, self.active, True)
+        return p12, r12, m12
+
     def _cross_fade(self, ctx: _Context, out: dict, plan: _Plan, path: str) -> tuple[dict, str]:
         n = self.transition_frames
         if plan.first or n <= 1:
@@ -876,6 +924,7 @@ class StreamingEstimator:
 
     def _segment_reset(self, ctx: _Context) -> None:
         ctx.normaliser.reset()
+        ctx.rendered = None
         ctx.state = None
         ctx.shape = _Shape()
         ctx.last = None
@@ -883,7 +932,8 @@ class StreamingEstimator:
 
     _WORLD_KEYS = ("pose", "betas", "joints", "joint_orientations", "trans", "confidence")
 
-    def _frame(self, p12, r12, m12, origin, heading, have, h, c, fixed, mean_beta, mean_beta0, deviation, rate):
+    def _frame(self, p12, r12, m12, origin, heading, have, h, c, fixed, mean_beta, mean_beta0, deviation, rate,
+               fill_p, fill_r, fill_m, fill_w):
         """One model frame as a pure tensor function (compiled with ``compile=True``): the deploy
         normalisation with the held reference (:func:`_deploy_step`), :meth:`LeanModel.frame_core` and
         the world outputs (module docstring, steps 4-7, 9).
@@ -892,25 +942,34 @@ class StreamingEstimator:
             p12 ``(12, 3)``, r12 ``(12, 3, 3)``, m12 ``(12,)``: the frame in S_ORDER (world, zero-filled).
             origin, heading, have: the held reference (:class:`_HeldReference`).
             h, c, fixed, mean_beta, mean_beta0, deviation, rate: as :meth:`LeanModel.frame_core`.
+            fill_p ``(12, 3)``, fill_r ``(12, 3, 3)``, fill_m ``(12,)`` bool, fill_w ``()``: substitute readings
+            (normalised, S_ORDER) for the missing model sensors where ``fill_m``, fitted by the LGD steps at
+            weight ``fill_w`` (:meth:`fill_readings` of a fill-in stream; ``fill_w`` = 0: none).
         Returns:
             beta, beta0, deviation', h, c, the new held origin, heading, have, the model sensors' mask
-            ``(1, M)``, ``finite`` (``()`` bool: pose, betas, trans and joints are finite), then the world
-            outputs in ``_WORLD_KEYS`` order (rows of 1).
+            ``(1, M)``, ``finite`` (``()`` bool: pose, betas, trans and joints are finite), ``filled`` (``()``
+            bool: a sensor was filled in), the final render's normalised sensor positions ``(1, M, 3)`` and
+            rotations ``(1, M, 3, 3)``, then the world outputs in ``_WORLD_KEYS`` order (rows of 1).
         """
         pn, rn, mn, o, hd, origin, heading, have = _deploy_step(p12, r12, m12, origin, heading, have)
         idx = self.active
         pos, rot, mask = pn.index_select(0, idx)[None], rn.index_select(0, idx)[None], mn.index_select(0, idx)[None]
-        out = self.lean.frame_core(pos, rot, mask, h, c, fixed, mean_beta, mean_beta0, deviation, rate)
+        sub = ~mask & fill_m.index_select(0, idx)[None] & (fill_w > 0)
+        fit = (torch.where(sub[..., None], fill_p.index_select(0, idx)[None], pos),
+               torch.where(sub[..., None, None], fill_r.index_select(0, idx)[None], rot),
+               mask.to(pos.dtype) + fill_w * sub.to(pos.dtype))
+        out = self.lean.frame_core(pos, rot, mask, h, c, fixed, mean_beta, mean_beta0, deviation, rate, fit)
         theta, beta, beta0, dev = out[:4]
         world = self._world(theta, beta, RenderResult(*out[4:12]), o[None], hd[None], mask, m12[_ROOT][None])
         finite = torch.stack([torch.isfinite(world[k]).all() for k in ("pose", "betas", "trans", "joints")]).all()
-        return (beta, beta0, dev, out[12], out[13], origin, heading, have, mask, finite) + \
+        return (beta, beta0, dev, out[12], out[13], origin, heading, have, mask, finite, sub.any(), out[4], out[5]) + \
             tuple(world[k] for k in self._WORLD_KEYS)
 
-    def _run_rows(self, arrays, ctx: _Context, plan: _Plan):
+    def _run_rows(self, arrays, ctx: _Context, plan: _Plan, fill=None):
         """One streaming model frame (module docstring, steps 4-7, 9): advances the stream's state, held
-        reference and shape; returns the world outputs (rows of 1), the model sensors' mask ``(1, M)``
-        and whether the outputs are finite."""
+        reference and shape; ``fill``: the ``(positions, rotations, available, weight)`` of :meth:`_frame`
+        (None: no fill-in). Returns the world outputs (rows of 1), the model sensors' mask ``(1, M)``,
+        whether the outputs are finite and whether a sensor was filled in."""
         p12, r12, m12 = arrays
         shape = ctx.shape
         fixed = not plan.warm
@@ -929,14 +988,16 @@ class StreamingEstimator:
         out = frame(p12, r12, m12, ref.origin, ref.heading, ref.have, h, c,
                     fixed,
                     shape.mean_beta[None] if fixed else zero_mean, shape.mean_beta0[None] if fixed else zero_mean0,
-                    shape.deviation[None] if fixed else zero_dev, rate)
-        beta, beta0, dev, h, c, ref.origin, ref.heading, ref.have, mask, finite = out[:10]
+                    shape.deviation[None] if fixed else zero_dev, rate, *(fill if fill is not None else self._no_fill))
+        beta, beta0, dev, h, c, ref.origin, ref.heading, ref.have, mask, finite, filled, rend_p, rend_r = out[:13]
         if fixed:
             shape.deviation = dev[0]
         else:
             shape.add_warm(beta, beta0)
         ctx.state = None if h is None else (h, c)
-        return dict(zip(self._WORLD_KEYS, out[10:])), mask, bool(finite)
+        ctx.rendered = (rend_p[0], rend_r[0])
+        finite, filled = torch.stack([finite, filled]).tolist()
+        return dict(zip(self._WORLD_KEYS, out[13:])), mask, finite, filled
 
     def _run_split(self, x, pos, rot, mask, theta0, beta0, plans, shape):
         lm = self.lean

@@ -760,7 +760,8 @@ class LeanModel:
 
     def frame_core(self, pos: torch.Tensor, rot: torch.Tensor, mask: torch.Tensor, h: torch.Tensor | None,
                    c: torch.Tensor | None, fixed: bool, mean_beta: torch.Tensor, mean_beta0: torch.Tensor,
-                   deviation: torch.Tensor, rate: torch.Tensor) -> tuple[torch.Tensor, ...]:
+                   deviation: torch.Tensor, rate: torch.Tensor, fit: tuple[torch.Tensor, ...] | None = None
+                   ) -> tuple[torch.Tensor, ...]:
         """One frame of one stream as a pure tensor function (``torch.compile``-able: no Python state;
         ``fixed`` is a constant of the compiled graph, so a stream uses two graphs).
 
@@ -770,6 +771,9 @@ class LeanModel:
             fixed: hold the shape at ``mean_beta + deviation'`` with
                 ``deviation' = deviation + rate (beta0 - mean_beta0 - deviation)`` (EMA; ``rate`` = 0
                 for 'freeze'); the LGD steps then evaluate only the pose MLP. False = free shape (warm-up).
+            fit: ``(positions (1, M, 3), rotations (1, M, 3, 3), weights (1, M))``: the readings the LGD
+                steps fit instead of the inputs (missing sensors filled in, :mod:`empose_core.models.denoised`);
+                the network's features and the residuals stay those of the inputs. None: the inputs.
         Returns:
             theta, beta, beta0, deviation', the final render's positions, rotations, joints,
             joint_rotations, reference, rest_pelvis, pos_residual, rot_residual, h, c.
@@ -778,7 +782,7 @@ class LeanModel:
         theta, beta0, state = self.initial(x, None if h is None else (h, c))
         dev = deviation + rate * (beta0 - mean_beta0 - deviation)
         beta = mean_beta + dev if fixed else beta0
-        theta, beta = self._steps(x, pos, rot, mask, theta, beta, fixed)
+        theta, beta = self._steps(x, *(fit if fit is not None else (pos, rot, mask)), theta, beta, fixed)
         fin = self.renderer.render(theta, beta, pos, rot, mask)
         h, c = (None, None) if state is None else state
         return (theta, beta, beta0, dev, fin.positions, fin.rotations, fin.joints, fin.joint_rotations, fin.reference,

@@ -11,8 +11,14 @@ normalisation, shape warm-up, resets, never NaN, ``run_offline``.
 
 :class:`TwoStageFallback` plugs a second streaming estimator on a two-stage model into the
 ``fallback`` hook of an LGD RNN stream: it is stepped on **every** frame (``observe``), so the
-mapper's recurrent state is always warm, and its estimate replaces the LGD RNN's on frames in which
-one of the model's sensors is missing (cross-faded over ``transition_frames``).
+mapper's recurrent state is always warm. On frames in which one of the model's sensors is missing:
+
+* ``mode='fill'`` (default): the two-stage estimate's virtual sensors stand in for the missing ones
+  in the LGD RNN's fit, at weight ``fill_weight`` (the streaming form of
+  :class:`~empose_core.models.denoised.DenoisedEstimator`; the estimate stays the LGD RNN's own, so
+  there is no hand-over; ``path='filled'``);
+* ``mode='replace'``: the two-stage estimate replaces the LGD RNN's (cross-faded over
+  ``transition_frames``; ``path='fallback'``).
 """
 from __future__ import annotations
 
@@ -21,6 +27,7 @@ from dataclasses import dataclass
 import torch
 
 from empose_core.errors import InputError
+from empose_core.models.denoised import DEFAULT_FILL_WEIGHT
 from empose_core.models.lgd import POSE_DIM, analytic_pose, solve_shape
 from empose_core.models.two_stage import NUM_JOINTS, joint_inputs_features, rest_bone_basis
 from empose_core.streaming.fast import (_LOSS_EPS, FusedMLPPair, LeanLSTM, LeanModel, LeanRenderer, lgd_steps,
@@ -173,8 +180,9 @@ class LeanTwoStage(LeanModel):
         return lgd_steps(self.iter_mlps, xik, theta, beta, self.num_iterations, self.step_size,
                          grad if self.use_gradient else None, hold_shape)
 
-    def frame_core(self, pos, rot, mask, h, c, fixed, mean_beta, mean_beta0, deviation, rate):
-        """:meth:`LeanModel.frame_core` for the two-stage model (same arguments and outputs)."""
+    def frame_core(self, pos, rot, mask, h, c, fixed, mean_beta, mean_beta0, deviation, rate, fit=None):
+        """:meth:`LeanModel.frame_core` for the two-stage model (same arguments and outputs; ``fit`` is
+        ignored: the IK fits the mapper's joints, not sensors)."""
         x = self.features(pos, rot, mask)
         packed, beta0, state = self.initial(x, None if h is None else (h, c))
         theta, xik = packed[:, :POSE_DIM], packed[:, POSE_DIM:]
@@ -206,23 +214,39 @@ def make_lean(estimator, offset_t=None, offset_r=None, weights: str = "float32")
     return LeanModel(estimator, offset_t, offset_r, weights)
 
 
+FALLBACK_MODES = ("fill", "replace")
+
+
 class TwoStageFallback:
     """The two-stage denoiser as the ``fallback`` of a :class:`StreamingEstimator` (module docstring).
 
     Args:
         model: a ``two_stage`` checkpoint path / shipped name or Estimator.
+        mode: ``'fill'`` (its virtual sensors stand in for the missing ones in the primary's fit) or
+            ``'replace'`` (its estimate replaces the primary's).
+        fill_weight: weight of a filled-in sensor in the primary's reconstruction loss (``'fill'``), in [0, 1].
         **kwargs: passed to its own :class:`StreamingEstimator` (calibration, threads, shape settings;
             use the same as the primary stream). ``fallback`` is not allowed.
     """
 
-    def __init__(self, model="two_stage_12", **kwargs):
+    def __init__(self, model="two_stage_12", mode: str = "fill", fill_weight: float = DEFAULT_FILL_WEIGHT,
+                 **kwargs):
+        import math
+
         from empose_core.streaming.estimator import StreamingEstimator
 
         if "fallback" in kwargs:
             raise InputError("TwoStageFallback: the two-stage stream cannot itself have a fallback")
+        if mode not in FALLBACK_MODES:
+            raise InputError(f"fallback mode must be one of {list(FALLBACK_MODES)}, got {mode!r}")
+        if isinstance(fill_weight, bool) or not isinstance(fill_weight, (int, float)) or math.isnan(fill_weight) \
+                or not 0.0 <= fill_weight <= 1.0:
+            raise InputError(f"fill_weight must be a number in [0, 1], got {fill_weight!r}")
         self.stream = StreamingEstimator(model, **kwargs)
         if self.stream.kind != "two_stage":
             raise InputError(f"fallback model: a {self.stream.kind} model, not a two_stage one")
+        self.mode = mode
+        self.fill_weight = float(fill_weight)
         self.last: BodyEstimate | None = None
         self._last_stamp: float | None = None
 
@@ -238,7 +262,19 @@ class TwoStageFallback:
         self.stream.reset()
         self.last = None
 
+    def _current(self, frame: TrackerInput) -> bool:
+        return self.last is not None and self._last_stamp == float(frame.timestamp) and self.last.valid
+
+    def fill_readings(self, frame: TrackerInput):
+        """``'fill'`` mode: ``(positions (12, 3), rotations (12, 3, 3), available (12,), weight)`` of the
+        two-stage estimate of ``frame`` in the normalised frame (:meth:`StreamingEstimator.fill_readings`),
+        or None (another mode, or no valid two-stage estimate of this frame)."""
+        if self.mode != "fill" or not self._current(frame):
+            return None
+        r = self.stream.fill_readings()
+        return None if r is None else (*r, self.fill_weight)
+
     def __call__(self, frame: TrackerInput, primary: BodyEstimate) -> BodyEstimate | None:
-        if self.last is None or self._last_stamp != float(frame.timestamp) or not self.last.valid:
+        if self.mode != "replace" or not self._current(frame):
             return None
         return self.last

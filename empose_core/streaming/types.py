@@ -67,7 +67,9 @@ class BodyEstimate:
         reason: ``"ok"`` or one of :data:`INVALID_REASONS` (with detail after a colon).
         confidence: heuristic in [0, 1] (see ``docs/streaming.md``): 0 for invalid estimates.
         path: which estimator produced it: ``"lgd_rnn"``, ``"lgd"``, ``"resnet"``, ``"birnn"``,
-            ``"fallback"``, ``"blend"`` (cross-fade between two of them) or ``"none"`` (invalid).
+            ``"two_stage"``, ``"fallback"`` (a fallback's estimate), ``"filled"`` (the model's, with
+            missing sensors filled in by a fallback), ``"blend"`` (cross-fade between two of them) or
+            ``"none"`` (invalid).
         latency_s: processing time of :meth:`StreamingEstimator.step` for this frame, seconds.
         sensors_valid: ``(M,)`` bool, which of the model's sensors were used (model order).
     """

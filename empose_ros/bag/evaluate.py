@@ -10,7 +10,8 @@ Steps (``docs/bags.md``):
    with a fresh estimator; frame-counter gaps are counted as dropped frames;
 3. **estimate** with :meth:`~empose_core.streaming.StreamingEstimator.run_offline` per segment (batched,
    deterministic; equal to ``step()`` frame by frame to float rounding); frames whose sensor names or
-   counts change mid-stream fall back to ``step()``;
+   counts change mid-stream, and estimators with a ``fallback_model`` (which ``run_offline`` does not
+   use), run ``step()`` frame by frame;
 4. **score** against the ground truth when the bag has it: MPJPE, PA-MPJPE, MPJAE (and jitter at the
    bag's rate) per action segment and pooled, on the splits ``all`` / ``avail`` / ``miss`` of the model's
    sensors, over the frames with a valid estimate (invalid ones are counted per reason; ``no_reference``
@@ -147,7 +148,7 @@ def run_estimator(est: Any, prep: Prepared, progress: Callable[[int], None] | No
     for a, b in prep.segments:
         if b <= a:
             continue
-        if prep.uniform:
+        if prep.uniform and getattr(est, "fallback", None) is None:  # run_offline does not use a fallback
             res = est.run_offline(prep.inputs[a:b])
             parts.append({"pose": res.pose.numpy(), "betas": res.betas.numpy(), "joints": res.joints.numpy(),
                           "jo": res.joint_orientations.numpy(), "trans": res.trans.numpy(),

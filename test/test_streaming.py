@@ -600,3 +600,9 @@ def test_bench_models_structure(capsys):
         "mean", "p99", "max"}
     assert resnet["int8"] is None and "stream_int8" not in resnet
     assert "int8 weights" in format_table(res)
+    # --fill-in: the LGD model's stream with the denoiser filling in the missing forearm on every frame
+    res = run_models_bench(["lgd_rnn_6_smoke", "resnet_6_smoke"], frames=4, offline_frames=16, reference=False,
+                           threads=(1,), fill_in="two_stage_12")
+    lgd, resnet = res["rows"]
+    assert lgd["stream_fill"]["1"]["filled_frames"] == 4 and lgd["stream_fill_p50_ms"] <= lgd["stream_fill_p99_ms"]
+    assert "stream_fill" not in resnet and "filling in left_lower_arm" in format_table(res)

@@ -25,6 +25,12 @@ directory, else an **untrained** network built from the experiment config of tha
 * with ``int8``: the same streaming latencies (eager, and compiled with ``compile``) with
   ``weights='int8'`` (weight-only int8 LSTM and LGD matrices), and how far its joints are from the
   float32 ones over the offline recording (``int8_joint_diff_mm``: mean / p99 / max, mm);
+* with ``fill_in`` (a two-stage denoiser, e.g. ``two_stage_12``): for the LGD models, the streaming
+  latency with that denoiser as a ``TwoStageFallback`` in ``'fill'`` mode (the estimator node's
+  ``fallback_model``) while the left lower arm sensor is missing in every frame, so both models and
+  the fill-in run on every frame (``stream_fill``: 1 and 2 threads; ``stream_fill_p50_ms`` /
+  ``stream_fill_p99_ms``: 1 thread; with ``compile`` also ``stream_compiled_fill``, both streams
+  compiled);
 * ``peak_rss_mb``: the peak resident set size of the process while the lean paths of the model ran
   (``VmHWM`` after resetting it through ``/proc/self/clear_refs``; where that is not possible, the
   process peak so far), and the same for the reference-style path.
@@ -223,11 +229,17 @@ def _percentiles(ms: np.ndarray) -> dict[str, float]:
 BENCH_SHAPE_WARMUP_S = 2.0
 
 
+#: The sensor missing in every frame of the ``fill_in`` latency (a forearm: a typical dropout).
+FILL_BENCH_MISSING = "left_lower_arm"
+
+
 def bench_stream(estimator, meas, stamps, frames: int, threads: int, warmup: int | None = None,
-                 compile: bool = False, weights: str = "float32") -> dict[str, float]:
+                 compile: bool = False, weights: str = "float32", fill_in=None) -> dict[str, float]:
     """Streaming latency of one stream: ``warmup`` (default min(100, frames)) untimed frames, a reset,
     then the shape warm-up frames of the new segment (``warmup_*`` entries) and ``frames`` frames with
-    the shape held (the steady state: ``p50_ms``, ``p99_ms``, ``max_ms``, ``mean_ms``, CPU times)."""
+    the shape held (the steady state: ``p50_ms``, ``p99_ms``, ``max_ms``, ``mean_ms``, CPU times).
+    ``fill_in``: a two-stage denoiser filling in :data:`FILL_BENCH_MISSING`, missing in every frame
+    (``filled_frames``: the timed frames it filled in)."""
     from empose_core.streaming import StreamingEstimator
 
     warmup = min(100, frames) if warmup is None else warmup
@@ -235,8 +247,18 @@ def bench_stream(estimator, meas, stamps, frames: int, threads: int, warmup: int
         # every StreamingEstimator compiles the same method, and dynamo allows 8 compilations of one
         # function per process: a suite of several models would hit that limit and run eagerly
         torch.compiler.reset()
+    fallback = None
+    if fill_in is not None:
+        from empose_core.sensors.measurements import SensorMeasurements
+        from empose_core.streaming.two_stage import TwoStageFallback
+
+        fallback = TwoStageFallback(fill_in, mode="fill", threads=threads, shape_warmup_s=BENCH_SHAPE_WARMUP_S,
+                                    weights=weights, compile=compile)
+        mask = meas.mask.clone()
+        mask[:, list(meas.names).index(FILL_BENCH_MISSING)] = False
+        meas = SensorMeasurements(meas.positions, meas.rotations, mask, meas.names)
     se = StreamingEstimator(estimator, threads=threads, shape_warmup_s=BENCH_SHAPE_WARMUP_S, compile=compile,
-                            weights=weights)
+                            weights=weights, fallback=fallback)
     if compile and not se.compiled:
         return {"compiled": False}
     for f in _frame_inputs(meas, stamps, warmup):
@@ -245,17 +267,20 @@ def bench_stream(estimator, meas, stamps, frames: int, threads: int, warmup: int
     timed = _frame_inputs(meas, stamps, frames + int(math.ceil(BENCH_SHAPE_WARMUP_S * RATE_HZ)) + 1, start=warmup)
     t_first = timed[0].timestamp
     lat, cpu, warm = [], [], []
+    filled = 0
     for f in timed:
         in_warmup = f.timestamp - t_first < BENCH_SHAPE_WARMUP_S
         if not in_warmup and len(lat) == frames:
             break
         c0 = time.thread_time()
-        ms = se.step(f).latency_s * 1e3
+        est = se.step(f)
+        ms = est.latency_s * 1e3
         if in_warmup:
             warm.append(ms)
         else:
             lat.append(ms)
             cpu.append((time.thread_time() - c0) * 1e3)
+            filled += est.path == "filled"
     out = _percentiles(np.array(lat))
     cpu_ms = np.array(cpu)
     out["cpu_p50_ms"] = round(float(np.percentile(cpu_ms, 50)), 4)
@@ -265,6 +290,8 @@ def bench_stream(estimator, meas, stamps, frames: int, threads: int, warmup: int
     out.update({f"warmup_{k}": v for k, v in w.items()})
     out["warmup_frames"] = len(warm)
     out["invalid_frames"] = int(se.stats.invalid_total)
+    if fill_in is not None:
+        out["filled_frames"] = filled
     if compile:
         out["compiled"] = True
         out["compile_seconds"] = round(se.compile_seconds, 1)
@@ -304,7 +331,8 @@ def default_models() -> list[str]:
 def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, offline_frames: int = 10000,
                      reference_frames: int = 2560, reference_stream_frames: int = 100,
                      threads: Sequence[int] = (1, 2), chunk: int = 1024, seed: int = 0,
-                     reference: bool = True, compile: bool = False, int8: bool = False) -> dict[str, Any]:
+                     reference: bool = True, compile: bool = False, int8: bool = False,
+                     fill_in: str | None = None) -> dict[str, Any]:
     """Time every model of ``models`` (module docstring); returns a JSON-ready dict.
 
     Per model: ``stream_p50_ms`` / ``stream_p99_ms`` / ``stream_max_ms`` and the calling thread's CPU
@@ -316,7 +344,9 @@ def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, of
     ``stream_compiled_p99_ms`` / ``stream_compiled_cpu_p50_ms`` / ``stream_compiled_cpu_p99_ms`` (1 thread);
     with ``int8`` ``stream_int8`` / ``stream_int8_p50_ms`` / ``stream_int8_p99_ms`` (and with ``compile``
     ``stream_compiled_int8`` / ``stream_compiled_int8_p50_ms`` / ``stream_compiled_int8_p99_ms``) and
-    ``int8_joint_diff_mm``. Models without an int8 path (the baselines) get ``int8: null``.
+    ``int8_joint_diff_mm``. Models without an int8 path (the baselines) get ``int8: null``. With
+    ``fill_in`` (a two-stage checkpoint) the LGD models also get ``stream_fill`` (per thread count) and
+    ``stream_fill_p50_ms`` / ``stream_fill_p99_ms`` (1 thread).
     """
     from empose_core.streaming import StreamingEstimator
 
@@ -364,6 +394,15 @@ def run_models_bench(models: Sequence[str] | None = None, frames: int = 2000, of
                 row["stream_compiled_cpu_p99_ms"] = comp["cpu_p99_ms"]
         if int8:
             _bench_int8(row, est, meas, stamps, frames, threads, compile, off, offline_frames, chunk)
+        if fill_in is not None and est.cfg.is_lgd:
+            row["fill_in"] = fill_in
+            row["stream_fill"] = {str(nt): bench_stream(est, meas, stamps, frames, nt, fill_in=fill_in)
+                                  for nt in threads}
+            fill = row["stream_fill"][str(min(threads))]
+            row["stream_fill_p50_ms"], row["stream_fill_p99_ms"] = fill["p50_ms"], fill["p99_ms"]
+            if compile:
+                row["stream_compiled_fill"] = {str(nt): bench_stream(est, meas, stamps, frames, nt, compile=True,
+                                                                     fill_in=fill_in) for nt in threads}
         row["offline_fps"] = row["offline"][str(top)]["fps"]
         row["offline_threads"] = top
         if reference:
@@ -446,6 +485,12 @@ def format_table(result: dict[str, Any]) -> str:
                              f"{s8['p99_ms']:7.2f} ms  max {s8['max_ms']:7.2f} ms  (shape warm-up p50 "
                              f"{s8['warmup_p50_ms']:.2f} / p99 {s8['warmup_p99_ms']:.2f} ms)" if s8.get("compiled", True)
                              else f"  {what}: torch.compile failed (see the log)")
+        for key, what in (("stream_fill", ""), ("stream_compiled_fill", "compiled, ")):
+            for nt, sf in (r.get(key) or {}).items():
+                lines.append(f"  {nt} thread{'s' if int(nt) > 1 else ' '}  {what}with {r['fill_in']} filling in "
+                             f"{FILL_BENCH_MISSING}: p50 {sf['p50_ms']:5.2f} ms  p99 {sf['p99_ms']:7.2f} ms  max "
+                             f"{sf['max_ms']:7.2f} ms  ({sf['filled_frames']} of {sf['frames']} frames filled)"
+                             if sf.get("compiled", True) else f"  {what}fill-in: torch.compile failed (see the log)")
         if r.get("int8_joint_diff_mm"):
             d = r["int8_joint_diff_mm"]
             lines.append(f"  int8 joints vs float32 (offline recording): mean {d['mean']:.2f} mm, p99 {d['p99']:.2f} mm, "

@@ -62,7 +62,8 @@ def _run_models(args: argparse.Namespace) -> dict[str, Any]:
     models = [m.strip() for m in args.models.split(",") if m.strip()] if args.models else None
     return run_models_bench(models, frames=args.frames, offline_frames=args.offline_frames,
                             reference_frames=args.reference_frames, reference=not args.no_reference,
-                            compile=args.compile, int8=getattr(args, "int8", False))
+                            compile=args.compile, int8=getattr(args, "int8", False),
+                            fill_in=getattr(args, "fill_in", None))
 
 
 def _format_models(result: dict[str, Any]) -> str:
@@ -144,6 +145,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--int8", action="store_true",
                    help="models suite: also time weights='int8' (weight-only int8 LSTM/LGD matrices) and report "
                         "how far its joints are from float32")
+    p.add_argument("--fill-in", metavar="DENOISER", default=None,
+                   help="models suite: also time each LGD model's stream with this two-stage denoiser filling in "
+                        "a missing sensor (e.g. two_stage_12; the estimator node's fallback_model)")
     p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
     p.set_defaults(func=run)
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Regenerate the denoising results of docs/two-stage.md (supplement Table 10 and Fig. 12).
 
-    python tools/make_denoising.py                          # lgd_rnn_12 vs two_stage_12_offline, two_stage_12
+    python tools/make_denoising.py       # lgd_rnn_12, with the two_stage_12 fill-in, two_stage_12_offline, two_stage_12
     python tools/make_denoising.py --data /tmp/td --models "LGD RNN 12=lgd_rnn_12" "2-stage 12=runs/ts"
 
 Steps: write the test set with realistic sensor dropouts if it is missing (``empose simulate
@@ -31,9 +31,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", default="test_set_dropouts", help="EM-POSE-format folder (simulated when missing)")
     ap.add_argument("--models", nargs="+", default=["LGD RNN 12=lgd_rnn_12",
+                                                    "LGD RNN 12 + 2-stage 12 fill-in=lgd_rnn_12+two_stage_12",
                                                     "2-stage 12 offline (BiRNN mapper)=two_stage_12_offline",
                                                     "2-stage 12 live (causal mapper)=two_stage_12"],
-                    help="LABEL=MODEL entries; the first is the baseline of the figure's frame choice")
+                    help="LABEL=MODEL entries; the figure's frame is where the first is worst relative to the "
+                         "second")
     ap.add_argument("--doc", default=str(REPO / "docs" / "two-stage.md"))
     ap.add_argument("--figure", default=str(REPO / "docs" / "img" / "two_stage_denoising.png"))
     ap.add_argument("--threads", type=int, default=1)

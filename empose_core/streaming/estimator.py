@@ -403,6 +403,9 @@ class StreamingEstimator:
         self.transition_frames = transition_frames
         self.bad_reading = bad_reading
         self.fallback = fallback
+        # a fill-in fallback (fill_readings) adds the fill-in to the per-frame core; fixed here, so that a
+        # compiled core is traced with it (a plain stream keeps the core without those operations)
+        self._fill_in = callable(getattr(fallback, "fill_readings", None))
         self.quaternion_tol = float(quaternion_tol)
         self.rotation_tol = float(rotation_tol)
         self.stats = StreamStats()
@@ -933,7 +936,7 @@ class StreamingEstimator:
     _WORLD_KEYS = ("pose", "betas", "joints", "joint_orientations", "trans", "confidence")
 
     def _frame(self, p12, r12, m12, origin, heading, have, h, c, fixed, mean_beta, mean_beta0, deviation, rate,
-               fill_p, fill_r, fill_m, fill_w):
+               fill_in, fill_p, fill_r, fill_m, fill_w):
         """One model frame as a pure tensor function (compiled with ``compile=True``): the deploy
         normalisation with the held reference (:func:`_deploy_step`), :meth:`LeanModel.frame_core` and
         the world outputs (module docstring, steps 4-7, 9).
@@ -942,6 +945,7 @@ class StreamingEstimator:
             p12 ``(12, 3)``, r12 ``(12, 3, 3)``, m12 ``(12,)``: the frame in S_ORDER (world, zero-filled).
             origin, heading, have: the held reference (:class:`_HeldReference`).
             h, c, fixed, mean_beta, mean_beta0, deviation, rate: as :meth:`LeanModel.frame_core`.
+            fill_in: whether the stream has a fill-in fallback (a constant of the compiled graph); then
             fill_p ``(12, 3)``, fill_r ``(12, 3, 3)``, fill_m ``(12,)`` bool, fill_w ``()``: substitute readings
             (normalised, S_ORDER) for the missing model sensors where ``fill_m``, fitted by the LGD steps at
             weight ``fill_w`` (:meth:`fill_readings` of a fill-in stream; ``fill_w`` = 0: none).
@@ -954,15 +958,18 @@ class StreamingEstimator:
         pn, rn, mn, o, hd, origin, heading, have = _deploy_step(p12, r12, m12, origin, heading, have)
         idx = self.active
         pos, rot, mask = pn.index_select(0, idx)[None], rn.index_select(0, idx)[None], mn.index_select(0, idx)[None]
-        sub = ~mask & fill_m.index_select(0, idx)[None] & (fill_w > 0)
-        fit = (torch.where(sub[..., None], fill_p.index_select(0, idx)[None], pos),
-               torch.where(sub[..., None, None], fill_r.index_select(0, idx)[None], rot),
-               mask.to(pos.dtype) + fill_w * sub.to(pos.dtype))
+        fit = None
+        if fill_in:
+            sub = ~mask & fill_m.index_select(0, idx)[None] & (fill_w > 0)
+            fit = (torch.where(sub[..., None], fill_p.index_select(0, idx)[None], pos),
+                   torch.where(sub[..., None, None], fill_r.index_select(0, idx)[None], rot),
+                   mask.to(pos.dtype) + fill_w * sub.to(pos.dtype))
         out = self.lean.frame_core(pos, rot, mask, h, c, fixed, mean_beta, mean_beta0, deviation, rate, fit)
         theta, beta, beta0, dev = out[:4]
         world = self._world(theta, beta, RenderResult(*out[4:12]), o[None], hd[None], mask, m12[_ROOT][None])
         finite = torch.stack([torch.isfinite(world[k]).all() for k in ("pose", "betas", "trans", "joints")]).all()
-        return (beta, beta0, dev, out[12], out[13], origin, heading, have, mask, finite, sub.any(), out[4], out[5]) + \
+        filled = sub.any() if fill_in else torch.zeros_like(finite)
+        return (beta, beta0, dev, out[12], out[13], origin, heading, have, mask, finite, filled, out[4], out[5]) + \
             tuple(world[k] for k in self._WORLD_KEYS)
 
     def _run_rows(self, arrays, ctx: _Context, plan: _Plan, fill=None):
@@ -988,7 +995,8 @@ class StreamingEstimator:
         out = frame(p12, r12, m12, ref.origin, ref.heading, ref.have, h, c,
                     fixed,
                     shape.mean_beta[None] if fixed else zero_mean, shape.mean_beta0[None] if fixed else zero_mean0,
-                    shape.deviation[None] if fixed else zero_dev, rate, *(fill if fill is not None else self._no_fill))
+                    shape.deviation[None] if fixed else zero_dev, rate, self._fill_in,
+                    *(fill if fill is not None else self._no_fill))
         beta, beta0, dev, h, c, ref.origin, ref.heading, ref.have, mask, finite, filled, rend_p, rend_r = out[:13]
         if fixed:
             shape.deviation = dev[0]

@@ -18,7 +18,9 @@ use. Per frame (:meth:`StreamingEstimator.step`):
    reset are invalid, reason ``no_reference``).
 5. **model**: the LSTM (or per-frame init network) advances one frame with its carried ``(h, c)``
    state, then the N LGD steps run on that frame (:class:`~empose_core.streaming.fast.LeanModel`).
-   Invalid frames do not advance the state.
+   Invalid frames do not advance the state. With a fill-in fallback (``TwoStageFallback``, mode
+   ``'fill'``) the LGD steps also fit the fallback's virtual readings of the missing sensors, at a
+   weight below that of a measurement (:mod:`empose_core.models.denoised`).
 6. **shape**: for the first ``shape_warmup_s`` seconds of a segment the LGD runs freely (its own
    shape per frame). Then the shape is fixed to the mean final shape over the warm-up frames
    (``shape_update='freeze'``), or follows it slowly (``'ema'``: ``beta = mean_warmup(beta) + d(t)``,

@@ -117,7 +117,7 @@ class DenoisedEstimator(nn.Module):
         d = self.denoiser(batch, ds)
         theta, beta = d["theta"].detach(), d["beta"].detach()
         n, t = theta.shape[:2]
-        off_t, off_r = self.primary._offsets_rows(self.primary.prepare(batch), n, t)
+        off_t, off_r = self.primary._offsets_rows(d["inputs"], n, t)  # the batch's offsets, as prepared
         with torch.no_grad():
             p, r, _, _ = self.primary.renderer(theta.reshape(n * t, POSE_DIM), beta.reshape(n * t, SHAPE_DIM),
                                                off_t, off_r)

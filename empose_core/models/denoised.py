@@ -34,6 +34,14 @@ from empose_core.models.lgd import POSE_DIM, SHAPE_DIM
 DEFAULT_FILL_WEIGHT = 0.5
 
 
+def check_fill_weight(weight: Any, what: str = "fill weight") -> float:
+    """``weight`` as a float in [0, 1]; InputError naming ``what`` otherwise."""
+    if isinstance(weight, bool) or not isinstance(weight, (int, float)) or math.isnan(weight) \
+            or not 0.0 <= weight <= 1.0:
+        raise InputError(f"{what} must be a number in [0, 1], got {weight!r}")
+    return float(weight)
+
+
 @dataclass(frozen=True)
 class DenoisedConfig:
     """The config face of a :class:`DenoisedEstimator` (what evaluation reads of ``estimator.cfg``)."""
@@ -92,12 +100,9 @@ class DenoisedEstimator(nn.Module):
         if pc.normalisation != dc.normalisation:
             raise InputError(f"denoised model: the primary uses {pc.normalisation!r} normalisation and the denoiser "
                              f"{dc.normalisation!r}; both must use the same")
-        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or math.isnan(weight) \
-                or not 0.0 <= weight <= 1.0:
-            raise InputError(f"denoised model: the fill weight must be a number in [0, 1], got {weight!r}")
         self.primary = primary
         self.denoiser = denoiser
-        self.weight = float(weight)
+        self.weight = check_fill_weight(weight, "denoised model: the fill weight")
         self.cfg = DenoisedConfig(pc, dc, self.weight)
 
     @property

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import torch
 
 from empose_core.errors import InputError
-from empose_core.models.denoised import DEFAULT_FILL_WEIGHT
+from empose_core.models.denoised import DEFAULT_FILL_WEIGHT, check_fill_weight
 from empose_core.models.lgd import POSE_DIM, analytic_pose, solve_shape
 from empose_core.models.two_stage import NUM_JOINTS, joint_inputs_features, rest_bone_basis
 from empose_core.streaming.fast import (_LOSS_EPS, FusedMLPPair, LeanLSTM, LeanModel, LeanRenderer, lgd_steps,
@@ -231,22 +231,17 @@ class TwoStageFallback:
 
     def __init__(self, model="two_stage_12", mode: str = "fill", fill_weight: float = DEFAULT_FILL_WEIGHT,
                  **kwargs):
-        import math
-
         from empose_core.streaming.estimator import StreamingEstimator
 
         if "fallback" in kwargs:
             raise InputError("TwoStageFallback: the two-stage stream cannot itself have a fallback")
         if mode not in FALLBACK_MODES:
             raise InputError(f"fallback mode must be one of {list(FALLBACK_MODES)}, got {mode!r}")
-        if isinstance(fill_weight, bool) or not isinstance(fill_weight, (int, float)) or math.isnan(fill_weight) \
-                or not 0.0 <= fill_weight <= 1.0:
-            raise InputError(f"fill_weight must be a number in [0, 1], got {fill_weight!r}")
+        self.fill_weight = check_fill_weight(fill_weight, "fill_weight")
         self.stream = StreamingEstimator(model, **kwargs)
         if self.stream.kind != "two_stage":
             raise InputError(f"fallback model: a {self.stream.kind} model, not a two_stage one")
         self.mode = mode
-        self.fill_weight = float(fill_weight)
         self.last: BodyEstimate | None = None
         self._last_stamp: float | None = None
 

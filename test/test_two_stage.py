@@ -370,6 +370,9 @@ def test_fill_mode_streaming_equals_the_denoised_library_model_per_frame():
     zero = stream(StreamingEstimator(primary, fallback=TwoStageFallback(two, fill_weight=0.0, **kw), **kw),
                   frames_of(meas, mask=mask))
     assert_outputs_close(zero, plain, atol=0)
+    # replace mode offers no fill-in: the primary's core stays the plain one
+    assert StreamingEstimator(primary, fallback=TwoStageFallback(two, mode="replace"))._fill_in is False
+    assert se._fill_in is True
     with pytest.raises(InputError, match="fallback mode"):
         TwoStageFallback(two, mode="swap")
     with pytest.raises(InputError, match="fill_weight"):

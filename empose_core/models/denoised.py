@@ -8,11 +8,11 @@ as virtual sensors (with the primary's renderer and the subject's offsets, in th
 and each missing sensor of the primary's is replaced *in the reconstruction loss* by that virtual
 reading at weight ``w`` (a measured sensor has weight 1). The primary's network inputs stay as
 trained (zero-filled, mask False), so on frames with every sensor present the result is the
-primary's own, and no weight is retrained.
+primary's own (but for the shape, which is averaged over frames), and no weight is retrained.
 
 ``w`` = 0.5 (:data:`DEFAULT_FILL_WEIGHT`) was chosen on the seed-99 validation set with dropouts
-(0.25 / 0.35 / 0.5 / 0.7 / 1 / 2 gave 15.30 / 15.21 / 15.17 / 15.23 / 15.51 / 17.33 mm on its frames
-with a missing sensor, against 16.06 mm without; docs/two-stage.md).
+(0.25 / 0.35 / 0.5 / 0.7 / 1 / 2 gave 15.30 / 15.21 / 15.18 / 15.26 / 15.61 / 17.03 mm on its frames
+with a missing sensor, filled in from two_stage_12, against 16.06 mm without; docs/two-stage.md).
 
 A model spec ``PRIMARY+DENOISER`` (optionally ``PRIMARY+DENOISER@W``), e.g.
 ``lgd_rnn_12+two_stage_12``, names the combination wherever ``empose eval`` takes a model

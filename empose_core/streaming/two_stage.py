@@ -242,6 +242,8 @@ class TwoStageFallback:
         if self.stream.kind != "two_stage":
             raise InputError(f"fallback model: a {self.stream.kind} model, not a two_stage one")
         self.mode = mode
+        # only a fill-in hook offers fill_readings: the primary stream adds the fill-in to its core for it
+        self.fill_readings = self._fill_readings if mode == "fill" else None
         self.last: BodyEstimate | None = None
         self._last_stamp: float | None = None
 
@@ -260,11 +262,11 @@ class TwoStageFallback:
     def _current(self, frame: TrackerInput) -> bool:
         return self.last is not None and self._last_stamp == float(frame.timestamp) and self.last.valid
 
-    def fill_readings(self, frame: TrackerInput):
-        """``'fill'`` mode: ``(positions (12, 3), rotations (12, 3, 3), available (12,), weight)`` of the
-        two-stage estimate of ``frame`` in the normalised frame (:meth:`StreamingEstimator.fill_readings`),
-        or None (another mode, or no valid two-stage estimate of this frame)."""
-        if self.mode != "fill" or not self._current(frame):
+    def _fill_readings(self, frame: TrackerInput):
+        """``fill_readings`` in ``'fill'`` mode (None in ``'replace'`` mode): ``(positions (12, 3), rotations
+        (12, 3, 3), available (12,), weight)`` of the two-stage estimate of ``frame`` in the normalised
+        frame (:meth:`StreamingEstimator.fill_readings`), or None (no valid two-stage estimate of it)."""
+        if not self._current(frame):
             return None
         r = self.stream.fill_readings()
         return None if r is None else (*r, self.fill_weight)
